@@ -1,0 +1,45 @@
+# VITRAIL — digitise stained-glass windows and relight them under any sky.
+cmake_minimum_required(VERSION 3.22)
+project(vitrail VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(VITRAIL_BUILD_PYTHON "Build the Python module (pybind11)" ON)
+option(VITRAIL_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(VITRAIL_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+set(VITRAIL_ARCH "x86-64-v3" CACHE STRING "Target ISA passed to -march (x86-64-v3 = AVX2+FMA; 'native'; empty for the compiler default)")
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+add_library(vitrail_options INTERFACE)
+target_compile_options(vitrail_options INTERFACE -Wall -Wextra -Wno-unused-parameter)
+if(VITRAIL_ARCH)
+  include(CheckCXXCompilerFlag)
+  check_cxx_compiler_flag("-march=${VITRAIL_ARCH}" VITRAIL_HAS_ARCH)
+  if(VITRAIL_HAS_ARCH)
+    target_compile_options(vitrail_options INTERFACE "-march=${VITRAIL_ARCH}")
+  endif()
+endif()
+if(VITRAIL_SANITIZE)
+  target_compile_options(vitrail_options INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  target_link_options(vitrail_options INTERFACE -fsanitize=address,undefined)
+endif()
+
+add_subdirectory(libvitrail)
+
+if(VITRAIL_BUILD_PYTHON)
+  add_subdirectory(libvitrail/python)
+endif()
+
+if(VITRAIL_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests/cpp)
+endif()

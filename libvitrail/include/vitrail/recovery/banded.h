@@ -1,0 +1,55 @@
+// SPDX-License-Identifier: Apache-2.0
+/// \file
+/// \brief Controlled, one-off recovery of a banded LTM, eq. (7).
+///
+/// For every camera pixel n and channel c,
+/// \f$ \tau_n = \arg\min_{\tau \ge 0} \| Y[n,:] - \tau L_n \|_2 \f$ over the cells of its window
+/// that lie on the light plane. The ν×ν Gram matrix \f$ L_n L_n^\top \f$ is formed once per
+/// distinct window and light channel and shared by all the camera pixels and output channels
+/// that use it (several camera pixels share a window when the camera is finer than the light;
+/// every channel shares it under white light — given as one light channel, or as identical
+/// channels, which are detected).
+///
+/// Outcomes are reported in the LTM's metadata (keys below), never by NaN:
+///  - `underdetermined` (0/1): P ≤ ν, so (7) has many minimisers; the returned one is the
+///    sparse non-negative solution Lawson–Hanson reaches from zero. A warning says so.
+///  - `solver_failures`: pixel-channels whose solve did not reach the KKT tolerance (still
+///    feasible and finite); `max_kkt_violation`; `fallbacks`; `grams` (distinct Grams formed)
+///    and `solves`.
+///  - `pixels_missing_frames`: pixel-channels whose observation had non-finite values in some
+///    frames; those frames were left out of that pixel's fit.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "vitrail/model/image.h"
+#include "vitrail/model/ltm.h"
+#include "vitrail/model/parallel.h"
+
+namespace vitrail {
+
+/// Options of `recoverBanded`.
+struct BandedRecoveryOptions {
+  int threads = 0;             ///< 0 = every core
+  double tolerance = 1e-10;    ///< relative KKT tolerance of each NNLS solve
+  bool warmStart = true;       ///< start each solve from the neighbouring pixel's free set
+  Progress progress;           ///< fraction done; return false to cancel (throws Cancelled)
+};
+
+/// Recovers the banded LTM from observations `Y` `(P, H_c, W_c, C)` and illuminations `L`
+/// `(P, H_l, W_l, C_l)`, C_l = C or 1 (white light).
+/// \throw InvalidArgument naming the mismatch (frame counts, sizes, channels) or the first
+///        non-finite illumination value (frame, pixel, channel).
+/// \throw Cancelled if the progress callback asked to stop.
+Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& geometry,
+                  const BandedRecoveryOptions& options = {});
+
+/// Checks that `Y` and `L` fit `geometry` and each other; shared by every recovery method.
+/// \throw InvalidArgument with a message that starts with `who`.
+void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const char* who);
+
+/// Library warnings attached to an LTM's metadata under `warning` (one per line).
+void addWarning(Ltm& ltm, const std::string& text);
+
+}  // namespace vitrail

@@ -1,0 +1,39 @@
+// SPDX-License-Identifier: Apache-2.0
+// The private extension module `vitrail._vitrail`. One file per library part binds it; this
+// file joins them and maps the library's errors to Python exceptions once.
+#include "common.h"
+#include "vitrail/model/error.h"
+#include "vitrail/version.h"
+
+namespace py = pybind11;
+using namespace vitrail;
+
+PYBIND11_MODULE(_vitrail, m) {
+  m.doc() = "VITRAIL native core: banded light transport of stained glass (see the vitrail package)";
+  m.attr("__version__") = vitrail::version();
+
+  // Translators are tried last-registered first: base before refinements.
+  static py::exception<Error> error(m, "Error", PyExc_RuntimeError);
+  static py::exception<FormatError> formatError(m, "FormatError", error.ptr());
+  static py::exception<Cancelled> cancelled(m, "Cancelled", error.ptr());
+  static py::exception<IoError> ioError(m, "IoError", PyExc_OSError);
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const IoError& e) {
+      PyErr_SetString(ioError.ptr(), e.what());
+    } catch (const FormatError& e) {
+      PyErr_SetString(formatError.ptr(), e.what());
+    } catch (const Cancelled& e) {
+      PyErr_SetString(cancelled.ptr(), e.what());
+    } catch (const Error& e) {
+      PyErr_SetString(error.ptr(), e.what());
+    }
+  });
+
+  python::bindModel(m);
+  python::bindRelight(m);
+  python::bindRecovery(m);
+  python::bindSimulate(m);
+  python::bindMetrics(m);
+}

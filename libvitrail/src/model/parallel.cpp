@@ -1,0 +1,90 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/model/parallel.h"
+
+#include <algorithm>
+#include <exception>
+#include <vector>
+#include <thread>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+namespace vitrail {
+
+int resolveThreads(int threads) {
+  require(threads >= 0, "threads must be >= 0 (0 = all cores), got ", threads);
+  if (threads > 0) return threads;
+#ifdef _OPENMP
+  return omp_get_max_threads();
+#else
+  return int(std::max(1u, std::thread::hardware_concurrency()));
+#endif
+}
+
+ProgressTracker::ProgressTracker(std::int64_t total, Progress callback)
+    : total_(total > 0 ? total : 1), callback_(std::move(callback)) {}
+
+void ProgressTracker::advance(std::int64_t n) {
+  const std::int64_t done = done_.fetch_add(n, std::memory_order_relaxed) + n;
+  if (!callback_) return;
+  // Report at most ~200 times per job, and never concurrently.
+  const std::int64_t step = total_ / 200 + 1;
+  if (done - lastReported_.load(std::memory_order_relaxed) < step) return;
+  std::unique_lock<std::mutex> lock(mutex_, std::try_to_lock);
+  if (!lock.owns_lock()) return;
+  lastReported_.store(done, std::memory_order_relaxed);
+  if (!callback_(double(std::min(done, total_)) / double(total_))) cancelled_.store(true);
+}
+
+void ProgressTracker::throwIfCancelled(const char* what) const {
+  if (cancelled()) throw Cancelled(detail::concat(what, ": cancelled by the caller"));
+}
+
+void ProgressTracker::finish() {
+  if (!callback_ || cancelled()) return;
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!callback_(1.0)) cancelled_.store(true);
+}
+
+void parallelFor(std::int64_t begin, std::int64_t end, int threads,
+                 const std::function<void(std::int64_t, int)>& body) {
+  if (end <= begin) return;
+  const int nt = int(std::min<std::int64_t>(resolveThreads(threads), end - begin));
+  std::exception_ptr failure;
+  std::atomic<bool> failed{false};
+#ifdef _OPENMP
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nt)
+  for (std::int64_t i = begin; i < end; ++i) {
+    if (failed.load(std::memory_order_relaxed)) continue;
+    try {
+      body(i, omp_get_thread_num());
+    } catch (...) {
+#pragma omp critical(vitrail_parallel_failure)
+      if (!failure) failure = std::current_exception();
+      failed.store(true);
+    }
+  }
+#else
+  std::atomic<std::int64_t> next{begin};
+  std::vector<std::thread> pool;
+  auto worker = [&](int t) {
+    for (std::int64_t i; !failed.load() && (i = next.fetch_add(1)) < end;) {
+      try {
+        body(i, t);
+      } catch (...) {
+        static std::mutex m;
+        std::lock_guard<std::mutex> lock(m);
+        if (!failure) failure = std::current_exception();
+        failed.store(true);
+      }
+    }
+  };
+  for (int t = 1; t < nt; ++t) pool.emplace_back(worker, t);
+  worker(0);
+  for (auto& th : pool) th.join();
+#endif
+  if (failure) std::rethrow_exception(failure);
+}
+
+}  // namespace vitrail

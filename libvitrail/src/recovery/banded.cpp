@@ -1,0 +1,149 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/recovery/banded.h"
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <mutex>
+
+#include "vitrail/recovery/windows.h"
+#include "vitrail/solvers/nnls.h"
+
+namespace vitrail {
+
+void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& g, const char* who) {
+  require(Y.count >= 1, who, ": no observations (P = 0)");
+  require(Y.count == L.count, who, ": ", Y.count, " observation(s) but ", L.count,
+          " illumination(s); each observation needs its illumination");
+  require(Y.width == g.camera().width && Y.height == g.camera().height, who, ": observations are ", Y.width, "x",
+          Y.height, " (W x H) but the geometry's camera is ", g.camera().width, "x", g.camera().height);
+  require(L.width == g.light().width && L.height == g.light().height, who, ": illuminations are ", L.width, "x",
+          L.height, " (W x H) but the geometry's light plane is ", g.light().width, "x", g.light().height);
+  require(Y.channels >= 1, who, ": observations have no channel");
+  require(L.channels == Y.channels || L.channels == 1, who, ": illuminations have ", L.channels,
+          " channel(s) and observations ", Y.channels, "; they must match, or the light must have 1 (white)");
+}
+
+void addWarning(Ltm& ltm, const std::string& text) {
+  auto it = ltm.metadata().find("warning");
+  if (it == ltm.metadata().end() || !std::holds_alternative<std::string>(it->second))
+    ltm.metadata()["warning"] = text;
+  else
+    std::get<std::string>(it->second) += "\n" + text;
+}
+
+Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, const BandedRecoveryOptions& opt) {
+  checkAcquisition(Y, L, g, "recover_banded");
+  const LightSeries light(L, "recover_banded");
+  const WindowGroups groups(g);
+  const int P = Y.count, C = Y.channels, nu = g.nu();
+  const bool underdetermined = P <= nu;
+
+  Ltm ltm = Ltm::zeros(g, C);
+  std::atomic<std::int64_t> grams{0}, solves{0}, failures{0}, fallbacks{0}, missing{0}, factorisations{0};
+  double maxKkt = 0;
+  std::mutex kktMutex;
+  ProgressTracker progress(g.cameraPixels(), opt.progress);
+
+  struct Workspace {
+    WindowFit fit;
+    NnlsSolver solver, scratch;
+    Eigen::VectorXd y, b, x;
+    std::vector<Eigen::VectorXd> previous;  // last solution per channel, in window-cell order
+    std::vector<char> finite;
+  };
+  const int nthreads = resolveThreads(opt.threads);
+  std::vector<Workspace> ws(nthreads);
+  for (auto& w : ws) {
+    w.fit.reserve(nu, P);
+    w.y.resize(P);
+    w.previous.assign(C, Eigen::VectorXd::Zero(nu));
+    w.finite.resize(P);
+    for (NnlsSolver* s : {&w.solver, &w.scratch}) s->setTolerance(opt.tolerance).setPrimalDual(!underdetermined);
+  }
+
+  parallelFor(0, groups.rowCount(), nthreads, [&](std::int64_t row, int t) {
+    if (progress.cancelled()) return;
+    Workspace& w = ws[t];
+    for (auto& p : w.previous) p.setZero();
+    double localKkt = 0;
+    std::int64_t pixelsDone = 0;
+    for (const WindowGroup& grp : groups.row(row)) {
+      w.fit.setWindow(g, grp.anchor);
+      const int n = w.fit.size();
+      for (int plane = 0; plane < light.planes(); ++plane) {
+        // One Gram per distinct window and light plane, shared by the group's pixels and channels.
+        w.fit.gatherLight(light, plane);
+        w.solver.compute(w.fit.gram());
+        ++grams;
+        for (int k = 0; k < grp.count; ++k) {
+          const std::int64_t pix = groups.pixel(grp, k);
+          const int px = int(pix % g.camera().width), py = int(pix / g.camera().width);
+          for (int c = 0; c < C; ++c) {
+            if (light.planeOf(c) != plane) continue;
+            bool allFinite = true;
+            for (int p = 0; p < P; ++p) {
+              const float v = Y.at(p, py, px, c);
+              w.finite[p] = std::isfinite(v);
+              allFinite &= bool(w.finite[p]);
+              w.y[p] = w.finite[p] ? v : 0.0;
+            }
+            NnlsSolver* solver = &w.solver;
+            if (!allFinite) {
+              ++missing;
+              // Leave the missing frames out of this pixel's fit only.
+              w.fit.maskedGram(w.finite);
+              w.scratch.compute(w.fit.maskedGramMatrix());
+              solver = &w.scratch;
+            }
+            w.b.resize(n);
+            w.fit.project(w.y, w.b);  // b = L_n y (masked frames are zero in y)
+            w.x.resize(n);
+            w.fit.fromCells(w.previous[c], w.x);
+            const SolverInfo info = solver->solve(w.b, w.x, opt.warmStart);
+            ++solves;
+            factorisations += solver->iterations();
+            if (solver->usedFallback()) ++fallbacks;
+            if (info != SolverInfo::Success) ++failures;
+            localKkt = std::max(localKkt, solver->kktViolation());
+            w.fit.toCells(w.x, w.previous[c]);
+            float* dst = ltm.weights(px, py, c);
+            w.fit.scatter(w.x, dst);
+          }
+        }
+      }
+      pixelsDone += grp.count;
+    }
+    progress.advance(pixelsDone);
+    std::lock_guard<std::mutex> lock(kktMutex);
+    maxKkt = std::max(maxKkt, localKkt);
+  });
+  progress.throwIfCancelled("recover_banded");
+  progress.finish();
+
+  Metadata& md = ltm.metadata();
+  md["method"] = std::string("eq7-nnls");
+  md["patterns"] = std::int64_t(P);
+  md["window"] = std::int64_t(g.window());
+  md["underdetermined"] = std::int64_t(underdetermined);
+  md["grams"] = grams.load();
+  md["solves"] = solves.load();
+  md["factorisations"] = factorisations.load();
+  md["fallbacks"] = fallbacks.load();
+  md["solver_failures"] = failures.load();
+  md["max_kkt_violation"] = maxKkt;
+  md["pixels_missing_frames"] = missing.load();
+  md["light_planes"] = std::int64_t(light.planes());
+  if (underdetermined)
+    addWarning(ltm, detail::concat("under-determined: P = ", P, " patterns for nu = ", nu,
+                                   " unknowns per window (eq. 7 needs P > nu); the sparse non-negative "
+                                   "solution was returned. Use more patterns or a dictionary (eq. 10)."));
+  if (failures.load() > 0)
+    addWarning(ltm, detail::concat(failures.load(), " pixel-channel solve(s) did not reach the KKT tolerance"));
+  if (missing.load() > 0)
+    addWarning(ltm, detail::concat(missing.load(),
+                                   " pixel-channel(s) had non-finite observations; those frames were skipped"));
+  return ltm;
+}
+
+}  // namespace vitrail

@@ -1,0 +1,144 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/recovery/windows.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <numeric>
+
+#include "vitrail/model/error.h"
+
+namespace vitrail {
+
+LightSeries::LightSeries(ConstStackView L, const char* who) : frames_(L.count), pixels_(L.size().area()) {
+  const int Cl = L.channels;
+  // Channels identical to an earlier one share its plane (white light replicated in RGB).
+  planeOf_.assign(std::max(Cl, 1), 0);
+  std::vector<int> distinct;
+  for (int c = 0; c < Cl; ++c) {
+    int same = -1;
+    for (int d : distinct) {
+      bool equal = true;
+      for (int p = 0; p < L.count && equal; ++p) {
+        const float* f = L.data + p * L.frameStride();
+        for (std::int64_t m = 0; m < pixels_ && equal; ++m) equal = f[m * Cl + c] == f[m * Cl + d];
+      }
+      if (equal) {
+        same = d;
+        break;
+      }
+    }
+    if (same < 0) {
+      planeOf_[c] = int(distinct.size());
+      distinct.push_back(c);
+    } else {
+      planeOf_[c] = planeOf_[same];
+    }
+  }
+  planes_ = int(distinct.size());
+  data_.resize(std::size_t(planes_) * pixels_ * frames_);
+  for (int pl = 0; pl < planes_; ++pl) {
+    const int c = distinct[pl];
+    for (int p = 0; p < L.count; ++p) {
+      const float* f = L.data + p * L.frameStride();
+      for (std::int64_t m = 0; m < pixels_; ++m) {
+        const float v = f[m * Cl + c];
+        if (!std::isfinite(v))
+          throw InvalidArgument(detail::concat(who, ": illumination frame ", p, " has a non-finite value (", v,
+                                               ") at light pixel (x=", m % L.width, ", y=", m / L.width,
+                                               "), channel ", c, "; illuminations must be finite"));
+        data_[(std::size_t(pl) * pixels_ + m) * frames_ + p] = v;
+      }
+    }
+  }
+}
+
+WindowGroups::WindowGroups(const BandGeometry& g) {
+  const std::int64_t N = g.cameraPixels();
+  const int Wc = g.camera().width;
+  std::vector<Anchor> anchors(N);
+  for (std::int64_t i = 0; i < N; ++i) anchors[i] = g.anchor(int(i % Wc), int(i / Wc));
+  pixels_.resize(N);
+  std::iota(pixels_.begin(), pixels_.end(), 0);
+  std::stable_sort(pixels_.begin(), pixels_.end(), [&](std::int64_t a, std::int64_t b) {
+    const Anchor &p = anchors[a], &q = anchors[b];
+    return p.y != q.y ? p.y < q.y : p.x < q.x;
+  });
+  rowStart_.push_back(0);
+  for (std::int64_t i = 0; i < N;) {
+    std::int64_t j = i;
+    const Anchor a = anchors[pixels_[i]];
+    while (j < N && anchors[pixels_[j]] == a) ++j;
+    if (!groups_.empty() && groups_.back().anchor.y != a.y) rowStart_.push_back(std::int64_t(groups_.size()));
+    groups_.push_back({a, i, int(j - i)});
+    i = j;
+  }
+  rowStart_.push_back(std::int64_t(groups_.size()));
+  if (groups_.empty()) rowStart_.assign(1, 0);
+}
+
+void WindowFit::reserve(int nu, int frames) {
+  nu_ = nu;
+  frames_ = frames;
+  cells_.resize(nu);
+  light_.resize(nu);
+  ln_.resize(nu, frames);
+  lnMasked_.resize(nu, frames);
+}
+
+void WindowFit::setWindow(const BandGeometry& g, Anchor a) {
+  const int w = g.window();
+  n_ = 0;
+  for (int i = 0; i < w; ++i)
+    for (int j = 0; j < w; ++j) {
+      const std::int64_t m = g.lightIndex(a, i, j);
+      if (m < 0) continue;
+      cells_[n_] = i * w + j;
+      light_[n_] = m;
+      ++n_;
+    }
+}
+
+void WindowFit::gatherLight(const LightSeries& light, int plane) {
+  for (int k = 0; k < n_; ++k) {
+    const float* s = light.series(plane, light_[k]);
+    for (int p = 0; p < frames_; ++p) ln_(k, p) = s[p];
+  }
+  gram_.resize(n_, n_);
+  const auto ln = ln_.topRows(n_);
+  gram_.setZero();
+  gram_.selfadjointView<Eigen::Lower>().rankUpdate(ln);
+  gram_.triangularView<Eigen::StrictlyUpper>() = gram_.transpose();
+}
+
+void WindowFit::maskedGram(const std::vector<char>& keep) {
+  lnMasked_.topRows(n_) = ln_.topRows(n_);
+  for (int p = 0; p < frames_; ++p)
+    if (!keep[p]) lnMasked_.col(p).head(n_).setZero();
+  masked_.resize(n_, n_);
+  masked_.setZero();
+  masked_.selfadjointView<Eigen::Lower>().rankUpdate(lnMasked_.topRows(n_));
+  masked_.triangularView<Eigen::StrictlyUpper>() = masked_.transpose();
+}
+
+void WindowFit::project(const Eigen::VectorXd& y, Eigen::VectorXd& b) const {
+  b.resize(n_);
+  b.noalias() = ln_.topRows(n_) * y;
+}
+
+void WindowFit::fromCells(const Eigen::VectorXd& cells, Eigen::VectorXd& x) const {
+  x.resize(n_);
+  for (int k = 0; k < n_; ++k) x[k] = cells[cells_[k]];
+}
+
+void WindowFit::toCells(const Eigen::VectorXd& x, Eigen::VectorXd& cells) const {
+  cells.setZero(nu_);
+  for (int k = 0; k < n_; ++k) cells[cells_[k]] = x[k];
+}
+
+void WindowFit::scatter(const Eigen::VectorXd& x, float* row) const {
+  std::fill(row, row + nu_, 0.f);
+  for (int k = 0; k < n_; ++k) row[cells_[k]] = float(x[k]);
+}
+
+}  // namespace vitrail

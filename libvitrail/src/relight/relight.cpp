@@ -1,0 +1,120 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/relight/relight.h"
+
+#include <vector>
+
+#include "vitrail/model/parallel.h"
+
+namespace vitrail {
+
+namespace {
+
+void checkLight(const Ltm& ltm, ConstImageView light, const char* who) {
+  const BandGeometry& g = ltm.geometry();
+  require(light.data != nullptr || light.count() == 0, who, ": light has no data");
+  require(light.width == g.light().width && light.height == g.light().height, who, ": light is ", light.width,
+          "x", light.height, " but the LTM's light plane is ", g.light().width, "x", g.light().height);
+  require(light.channels == ltm.channels() || light.channels == 1, who, ": light has ", light.channels,
+          " channel(s); expected ", ltm.channels(), " or 1");
+  require(ltm.coupling() != Coupling::Coupled || light.channels == ltm.channels() || light.channels == 1, who,
+          ": a colour-coupled LTM needs ", ltm.channels(), " light channels");
+}
+
+// Light as planes `[C_l][H_l + 2h][W_l + 2h]`, zero-padded by the half window so that every
+// window is a plain contiguous block and structural zeros cost nothing.
+struct PaddedPlanes {
+  int pad = 0, width = 0, height = 0, channels = 0;
+  std::vector<float> data;
+  const float* plane(int c) const { return data.data() + std::size_t(c) * width * height; }
+};
+
+PaddedPlanes padLight(ConstImageView light, int pad) {
+  PaddedPlanes p;
+  p.pad = pad;
+  p.width = light.width + 2 * pad;
+  p.height = light.height + 2 * pad;
+  p.channels = light.channels;
+  p.data.assign(std::size_t(p.width) * p.height * p.channels, 0.f);
+  for (int c = 0; c < light.channels; ++c) {
+    float* dst = p.data.data() + std::size_t(c) * p.width * p.height;
+    for (int v = 0; v < light.height; ++v) {
+      const float* src = light.pixel(v, 0) + c;
+      float* row = dst + std::size_t(v + pad) * p.width + pad;
+      for (int u = 0; u < light.width; ++u) row[u] = src[std::size_t(u) * light.channels];
+    }
+  }
+  return p;
+}
+
+inline float windowDot(const float* weights, const float* plane, int stride, int w) {
+  float acc = 0.f;
+  for (int i = 0; i < w; ++i) {
+    const float* lrow = plane + std::size_t(i) * stride;
+    const float* wrow = weights + i * w;
+    for (int j = 0; j < w; ++j) acc += wrow[j] * lrow[j];
+  }
+  return acc;
+}
+
+}  // namespace
+
+void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
+  checkLight(ltm, light, "relight");
+  const BandGeometry& g = ltm.geometry();
+  require(out.width == g.camera().width && out.height == g.camera().height && out.channels == ltm.channels(),
+          "relight: output is ", out.width, "x", out.height, "x", out.channels, ", expected ", g.camera().width,
+          "x", g.camera().height, "x", ltm.channels());
+  const int w = g.window(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
+  // Some windows reach further than h outside the plane only with wild affine maps; clamp
+  // the anchor into the padded range and treat such windows cell by cell.
+  const PaddedPlanes planes = padLight(light, h);
+  const int nu = g.nu();
+  parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
+    const int y = int(yy);
+    for (int x = 0; x < g.camera().width; ++x) {
+      const Anchor a = g.anchor(x, y);
+      const bool inside = a.x >= 0 && a.y >= 0 && a.x < g.light().width && a.y < g.light().height;
+      float* dst = out.pixel(y, x);
+      for (int c = 0; c < C; ++c) {
+        const float* wts = ltm.weights(x, y, c);
+        float acc = 0.f;
+        for (int s = 0; s < S; ++s) {
+          const int lc = planes.channels == 1 ? 0 : (S == 1 ? c : s);
+          const float* plane = planes.plane(lc);
+          if (inside) {
+            // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
+            acc += windowDot(wts + s * nu, plane + std::size_t(a.y) * planes.width + a.x, planes.width, w);
+          } else {
+            for (int i = 0; i < w; ++i)
+              for (int j = 0; j < w; ++j) {
+                const std::int64_t m = g.lightIndex(a, i, j);
+                if (m < 0) continue;
+                const int u = int(m % g.light().width), v = int(m / g.light().width);
+                acc += wts[s * nu + i * w + j] * plane[std::size_t(v + h) * planes.width + u + h];
+              }
+          }
+        }
+        dst[c] = acc;
+      }
+    }
+  });
+}
+
+Image relight(const Ltm& ltm, ConstImageView light, int threads) {
+  Image out(ltm.geometry().camera().height, ltm.geometry().camera().width, ltm.channels());
+  relight(ltm, light, out.view(), threads);
+  return out;
+}
+
+ImageStack relightStack(const Ltm& ltm, ConstStackView lights, int threads) {
+  const BandGeometry& g = ltm.geometry();
+  ImageStack out(lights.count, g.camera().height, g.camera().width, ltm.channels());
+  for (int p = 0; p < lights.count; ++p) {
+    ImageView dst{out.data() + std::size_t(p) * out.view().frameStride(), g.camera().height, g.camera().width,
+                  ltm.channels()};
+    relight(ltm, lights.frame(p), dst, threads);
+  }
+  return out;
+}
+
+}  // namespace vitrail

@@ -1,0 +1,206 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/solvers/nnls.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "vitrail/model/error.h"
+#include "vitrail/solvers/dense.h"
+
+namespace vitrail {
+
+NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
+  require(gram.rows() == gram.cols(), "NnlsSolver: Gram matrix must be square, got ", gram.rows(), "x",
+          gram.cols());
+  const int n = int(gram.rows());
+  gram_ = gram;
+  chol_.resize(n, n);
+  z_.resize(n);
+  grad_.resize(n);
+  xw_.resize(n);
+  rhs_.resize(n);
+  freeIdx_.resize(n);
+  free_.assign(n, 0);
+  newFree_.assign(n, 0);
+  excluded_.assign(n, 0);
+  maxDiag_ = 0;
+  for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
+  return *this;
+}
+
+double NnlsSolver::objective(const Eigen::Ref<const Eigen::VectorXd>& b,
+                             const Eigen::Ref<const Eigen::VectorXd>& x) const {
+  return 0.5 * x.dot(gram_ * x) - b.dot(x);
+}
+
+bool NnlsSolver::solveFree(const Eigen::Ref<const Eigen::VectorXd>& b) {
+  const int n = size();
+  int k = 0;
+  for (int i = 0; i < n; ++i)
+    if (free_[i]) freeIdx_[k++] = i;
+  z_.setZero();
+  if (k == 0) return true;
+  ++iterations_;
+  const double ridge = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
+  double* A = chol_.data();
+  const int lda = n;
+  for (int jj = 0; jj < k; ++jj) {
+    const double* gcol = gram_.data() + std::size_t(freeIdx_[jj]) * n;
+    double* acol = A + std::size_t(jj) * lda;
+    for (int ii = jj; ii < k; ++ii) acol[ii] = gcol[freeIdx_[ii]];
+    acol[jj] += ridge;
+    rhs_[jj] = b[freeIdx_[jj]];
+  }
+  if (!dense::choleskyInPlace(A, k, lda)) return false;
+  dense::choleskySolveInPlace(A, k, lda, rhs_.data());
+  for (int jj = 0; jj < k; ++jj) z_[freeIdx_[jj]] = rhs_[jj];
+  return true;
+}
+
+void NnlsSolver::gradient(const Eigen::Ref<const Eigen::VectorXd>& b, const Eigen::VectorXd& x) {
+  const int n = size();
+  grad_ = -b;
+  for (int j = 0; j < n; ++j) {
+    const double xj = x[j];
+    if (xj == 0.0) continue;
+    const double* col = gram_.data() + std::size_t(j) * n;
+    for (int i = 0; i < n; ++i) grad_[i] += col[i] * xj;
+  }
+}
+
+double NnlsSolver::kktError(const Eigen::Ref<const Eigen::VectorXd>& b, const Eigen::Ref<const Eigen::VectorXd>& x) {
+  xw_ = x;
+  gradient(b, xw_);
+  const double scale = std::max({b.lpNorm<Eigen::Infinity>(), maxDiag_ * x.lpNorm<Eigen::Infinity>(), 1e-300});
+  double worst = 0;
+  for (int i = 0; i < size(); ++i) {
+    const double v = x[i] > 0 ? std::abs(grad_[i]) : std::max(0.0, -grad_[i]);
+    worst = std::max(worst, v);
+  }
+  return worst / scale;
+}
+
+bool NnlsSolver::primalDual(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x) {
+  const int n = size();
+  const double gtol = tol_ * std::max(b.lpNorm<Eigen::Infinity>(), 1e-300);
+  // Cycling is rare but possible on ill-conditioned G; a handful of sweeps decides.
+  const int maxSweeps = 12;
+  for (int sweep = 0; sweep < maxSweeps; ++sweep) {
+    if (!solveFree(b)) return false;
+    xw_ = z_;
+    gradient(b, xw_);
+    bool changed = false;
+    for (int i = 0; i < n; ++i) {
+      // Complementarity update: free variables that went non-positive become bound; bound
+      // variables whose multiplier (the gradient) is negative become free.
+      const bool f = free_[i] ? z_[i] > 0 : grad_[i] < -gtol;
+      newFree_[i] = f;
+      changed |= (f != bool(free_[i]));
+    }
+    if (!changed) {
+      x = z_;
+      return true;
+    }
+    std::swap(free_, newFree_);
+  }
+  return false;
+}
+
+SolverInfo NnlsSolver::lawsonHanson(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x) {
+  const int n = size();
+  const double gtol = tol_ * std::max(b.lpNorm<Eigen::Infinity>(), 1e-300);
+  bool anyFree = false;
+  for (int i = 0; i < n; ++i) {
+    if (!(x[i] > 0)) x[i] = 0;
+    free_[i] = x[i] > 0;
+    anyFree |= bool(free_[i]);
+    excluded_[i] = 0;
+  }
+  // A warm start point is feasible but not optimal on its free set: settle it first.
+  bool settleOnly = anyFree;
+  const int maxOuter = maxIterations_ > 0 ? maxIterations_ : 3 * n + 10;
+  for (int outer = 0; outer < maxOuter; ++outer) {
+    int t = -1;
+    if (!settleOnly) {
+      xw_ = x;
+      gradient(b, xw_);
+      double best = gtol;
+      for (int i = 0; i < n; ++i)
+        if (!free_[i] && !excluded_[i] && -grad_[i] > best) best = -grad_[i], t = i;
+      if (t < 0) return SolverInfo::Success;
+      free_[t] = 1;
+    }
+    settleOnly = false;
+    for (int inner = 0; inner <= n; ++inner) {
+      if (!solveFree(b)) {
+        if (t < 0) return SolverInfo::NumericalIssue;
+        free_[t] = 0;
+        excluded_[t] = 1;  // its column is numerically dependent on the free ones
+        break;
+      }
+      if (inner == 0 && t >= 0 && !(z_[t] > 0)) {
+        // Rounding made the entering variable non-positive: it cannot improve; skip it.
+        free_[t] = 0;
+        excluded_[t] = 1;
+        break;
+      }
+      double alpha = 1.0;
+      int blocking = -1;
+      for (int i = 0; i < n; ++i)
+        if (free_[i] && !(z_[i] > 0)) {
+          const double denom = x[i] - z_[i];  // > 0 since x_i > 0 >= z_i
+          const double a = denom > 0 ? x[i] / denom : 0.0;
+          if (blocking < 0 || a < alpha) alpha = a, blocking = i;
+        }
+      if (blocking < 0) {
+        x = z_;
+        break;
+      }
+      alpha = std::clamp(alpha, 0.0, 1.0);
+      for (int i = 0; i < n; ++i) {
+        if (!free_[i]) continue;
+        x[i] += alpha * (z_[i] - x[i]);
+        if (i == blocking || !(x[i] > 0)) {
+          x[i] = 0;
+          free_[i] = 0;
+        }
+      }
+    }
+    // A variable excluded earlier may become useful once the free set changes.
+    if (outer % 8 == 7) std::fill(excluded_.begin(), excluded_.end(), 0);
+  }
+  return SolverInfo::NoConvergence;
+}
+
+SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x,
+                             bool warmStart) {
+  const int n = size();
+  require(b.size() == n && x.size() == n, "NnlsSolver::solve: sizes do not match the Gram matrix (n=", n,
+          ", b=", b.size(), ", x=", x.size(), ")");
+  iterations_ = 0;
+  fallback_ = false;
+  kkt_ = 0;
+  if (!b.allFinite() || !gram_.allFinite()) {
+    x.setZero();
+    return info_ = SolverInfo::InvalidInput;
+  }
+  if (n == 0) return info_ = SolverInfo::Success;
+  if (!warmStart || !x.allFinite()) x.setZero();
+  if (primalDual_) {
+    for (int i = 0; i < n; ++i) free_[i] = warmStart ? (x[i] > 0) : 1;
+    if (primalDual(b, x)) {
+      kkt_ = kktError(b, x);
+      if (kkt_ <= 1e3 * tol_ + 1e-12) return info_ = SolverInfo::Success;
+    }
+    // Fallback: Lawson–Hanson from the origin (always feasible, always terminates).
+    fallback_ = true;
+    x.setZero();
+  } else {
+    x = x.cwiseMax(0.0);
+  }
+  info_ = lawsonHanson(b, x);
+  kkt_ = kktError(b, x);
+  return info_;
+}
+
+}  // namespace vitrail

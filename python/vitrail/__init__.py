@@ -1,0 +1,77 @@
+"""VITRAIL: digitise stained-glass windows and relight them under any sky.
+
+The native core (``vitrail._vitrail``, C++ with Eigen) does the work; this package re-exports
+it with Python conventions. Arrays are float32, C-contiguous: observations ``(P, H_c, W_c, C)``,
+illuminations ``(P, H_l, W_l, C)``, images ``(H, W, C)``; row 0 is the top of the image.
+
+>>> import vitrail
+>>> g = vitrail.BandGeometry(camera_size=(128, 128), light_size=(64, 64), window=9)
+>>> ltm = vitrail.recover_banded(Y, L, g)            # doctest: +SKIP
+>>> y = ltm.relight(light)                           # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import warnings as _warnings
+
+from . import _vitrail
+from ._vitrail import (  # noqa: F401  (re-exported API)
+    BandGeometry,
+    Cancelled,
+    Coupling,
+    Error,
+    FormatError,
+    IoError,
+    Ltm,
+    psnr,
+    relight,
+    snr,
+)
+
+__version__ = _vitrail.__version__
+
+
+class VitrailWarning(UserWarning):
+    """A recovery finished but its result deserves attention (under-determined, ill-conditioned...)."""
+
+
+def _warn_from(ltm: Ltm, stacklevel: int = 3) -> Ltm:
+    text = ltm.metadata.get("warning")
+    if text:
+        for line in str(text).splitlines():
+            _warnings.warn(line, VitrailWarning, stacklevel=stacklevel)
+    return ltm
+
+
+def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance: float = 1e-10,
+                   warm_start: bool = True, progress=None) -> Ltm:
+    """Controlled one-off recovery, eq. (7): exact per-pixel non-negative least squares.
+
+    Parameters
+    ----------
+    Y : array (P, H_c, W_c, C)
+        Observations, scene-linear.
+    L : array (P, H_l, W_l, C) or (P, H_l, W_l, 1)
+        Illuminations (one light channel means white light shared by every channel).
+    geometry : BandGeometry
+    threads : int
+        0 uses every core.
+    tolerance : float
+        Relative KKT tolerance of each solve.
+    progress : callable(fraction) -> bool | None, optional
+        Called as the work advances; return False (or press Ctrl-C) to cancel.
+
+    Returns
+    -------
+    Ltm
+        ``ltm.metadata`` reports ``underdetermined`` (P <= nu), solver outcomes and warnings;
+        each warning is also issued as a :class:`VitrailWarning`.
+    """
+    ltm = _vitrail.recover_banded(Y, L, geometry, threads=threads, tolerance=tolerance,
+                                  warm_start=warm_start, progress=progress)
+    return _warn_from(ltm)
+
+
+__all__ = [
+    "BandGeometry", "Cancelled", "Coupling", "Error", "FormatError", "IoError", "Ltm",
+    "VitrailWarning", "psnr", "recover_banded", "relight", "snr", "__version__",
+]

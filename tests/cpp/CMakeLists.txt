@@ -1,0 +1,6 @@
+find_package(GTest REQUIRED)
+file(GLOB VITRAIL_CPP_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+add_executable(vitrail_tests ${VITRAIL_CPP_TESTS})
+target_link_libraries(vitrail_tests PRIVATE vitrail GTest::gtest GTest::gtest_main)
+include(GoogleTest)
+gtest_discover_tests(vitrail_tests DISCOVERY_TIMEOUT 60)
