@@ -118,5 +118,8 @@ void bindRelight(py::module_& m);
 void bindRecovery(py::module_& m);
 void bindSimulate(py::module_& m);
 void bindMetrics(py::module_& m);
+void bindSolvers(py::module_& m);
+void bindL1Ball(py::module_& m);
+void bindLearning(py::module_& m);
 
 }  // namespace vitrail::python

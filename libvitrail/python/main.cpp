@@ -36,4 +36,7 @@ PYBIND11_MODULE(_vitrail, m) {
   python::bindRecovery(m);
   python::bindSimulate(m);
   python::bindMetrics(m);
+  python::bindSolvers(m);
+  python::bindL1Ball(m);
+  python::bindLearning(m);
 }

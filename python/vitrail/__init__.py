@@ -23,6 +23,8 @@ from ._vitrail import (  # noqa: F401  (re-exported API)
     IoError,
     Ltm,
     psnr,
+    nnls,
+    nnls_gram,
     relight,
     snr,
 )
@@ -73,5 +75,5 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
 
 __all__ = [
     "BandGeometry", "Cancelled", "Coupling", "Error", "FormatError", "IoError", "Ltm",
-    "VitrailWarning", "psnr", "recover_banded", "relight", "snr", "__version__",
+    "VitrailWarning", "nnls", "nnls_gram", "psnr", "recover_banded", "relight", "snr", "__version__",
 ]
