@@ -14,17 +14,18 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
           gram.cols());
   const int n = int(gram.rows());
   gram_ = gram;
-  chol_.resize(n, n);
+  inSet_.assign(n, 0);
   z_.resize(n);
   grad_.resize(n);
   xw_.resize(n);
   rhs_.resize(n);
-  freeIdx_.resize(n);
   free_.assign(n, 0);
   newFree_.assign(n, 0);
   excluded_.assign(n, 0);
   maxDiag_ = 0;
   for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
+  ridgeAbs_ = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
+  fullFactor_ = FullFactor::NotYet;
   return *this;
 }
 
@@ -34,26 +35,45 @@ double NnlsSolver::objective(const Eigen::Ref<const Eigen::VectorXd>& b,
 }
 
 bool NnlsSolver::solveFree(const Eigen::Ref<const Eigen::VectorXd>& b) {
+  // Bring the factor in line with free_: drop leavers (from the back, where removal is
+  // cheapest), then append newcomers. Each change is O(k²) instead of an O(k³) refactorisation.
   const int n = size();
-  int k = 0;
-  for (int i = 0; i < n; ++i)
-    if (free_[i]) freeIdx_[k++] = i;
-  z_.setZero();
-  if (k == 0) return true;
-  ++iterations_;
-  const double ridge = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
-  double* A = chol_.data();
-  const int lda = n;
-  for (int jj = 0; jj < k; ++jj) {
-    const double* gcol = gram_.data() + std::size_t(freeIdx_[jj]) * n;
-    double* acol = A + std::size_t(jj) * lda;
-    for (int ii = jj; ii < k; ++ii) acol[ii] = gcol[freeIdx_[ii]];
-    acol[jj] += ridge;
-    rhs_[jj] = b[freeIdx_[jj]];
+  for (int i = 0; i < n; ++i) inSet_[i] = 0;
+  int leaving = 0;
+  for (int p = 0; p < chol_.size(); ++p) {
+    inSet_[chol_.index(p)] = 1;
+    leaving += !free_[chol_.index(p)];
   }
-  if (!dense::choleskyInPlace(A, k, lda)) return false;
-  dense::choleskySolveInPlace(A, k, lda, rhs_.data());
-  for (int jj = 0; jj < k; ++jj) z_[freeIdx_[jj]] = rhs_[jj];
+  if (leaving > 8) {
+    // Many leavers: refactorising the survivors is cheaper than that many downdates.
+    chol_.reset(gram_.data(), n, n, ridgeAbs_);
+    for (int i = 0; i < n; ++i) inSet_[i] = 0;
+  } else {
+    for (int p = chol_.size() - 1; p >= 0; --p)
+      if (!free_[chol_.index(p)]) inSet_[chol_.index(p)] = 0, chol_.remove(p);
+  }
+  for (int i = 0; i < n; ++i)
+    if (free_[i] && !inSet_[i] && !chol_.add(i)) return false;
+  ++iterations_;
+  const int k = chol_.size();
+  for (int p = 0; p < k; ++p) rhs_[p] = b[chol_.index(p)];
+  chol_.solve(rhs_.data());
+  z_.setZero();
+  for (int p = 0; p < k; ++p) z_[chol_.index(p)] = rhs_[p];
+  return true;
+}
+
+bool NnlsSolver::unconstrained(const Eigen::Ref<const Eigen::VectorXd>& b) {
+  const int n = size();
+  if (fullFactor_ == FullFactor::NotYet) {
+    full_ = gram_;
+    for (int i = 0; i < n; ++i) full_(i, i) += ridgeAbs_;
+    fullFactor_ = dense::choleskyInPlace(full_.data(), n, n) ? FullFactor::Ready : FullFactor::Singular;
+  }
+  if (fullFactor_ != FullFactor::Ready) return false;
+  z_ = b;
+  dense::choleskySolveInPlace(full_.data(), n, n, z_.data());
+  ++iterations_;
   return true;
 }
 
@@ -186,15 +206,25 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
   }
   if (n == 0) return info_ = SolverInfo::Success;
   if (!warmStart || !x.allFinite()) x.setZero();
+  chol_.reset(gram_.data(), n, n, ridgeAbs_);
   if (primalDual_) {
-    for (int i = 0; i < n; ++i) free_[i] = warmStart ? (x[i] > 0) : 1;
-    if (primalDual(b, x)) {
+    bool started = true;
+    if (warmStart) {
+      for (int i = 0; i < n; ++i) free_[i] = x[i] > 0;
+    } else {
+      // Cold start: the unconstrained minimiser, from a factor of G shared by every solve
+      // against this Gram, predicts the free set well ({z > 0}).
+      started = unconstrained(b);
+      for (int i = 0; i < n; ++i) free_[i] = z_[i] > 0;
+    }
+    if (started && primalDual(b, x)) {
       kkt_ = kktError(b, x);
       if (kkt_ <= 1e3 * tol_ + 1e-12) return info_ = SolverInfo::Success;
     }
     // Fallback: Lawson–Hanson from the origin (always feasible, always terminates).
     fallback_ = true;
     x.setZero();
+    chol_.reset(gram_.data(), n, n, ridgeAbs_);
   } else {
     x = x.cwiseMax(0.0);
   }

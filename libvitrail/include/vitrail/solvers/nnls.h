@@ -20,6 +20,7 @@
 #include <Eigen/Core>
 #include <vector>
 
+#include "vitrail/solvers/dense.h"
 #include "vitrail/solvers/status.h"
 
 namespace vitrail {
@@ -43,7 +44,7 @@ class NnlsSolver {
   NnlsSolver& setTolerance(double tol) { tol_ = tol; return *this; }
   /// Lawson–Hanson outer iteration limit (default 0 = 3 n).
   NnlsSolver& setMaxIterations(int iters) { maxIterations_ = iters; return *this; }
-  /// Relative ridge added to the free block's diagonal before factorising (default 1e-12):
+  /// Relative ridge added to the free block's diagonal before factorising (default 1e-12; takes effect at the next compute()):
   /// keeps rank-deficient G (P ≤ ν) factorisable at no visible cost to the objective.
   NnlsSolver& setRidge(double ridge) { ridge_ = ridge; return *this; }
   /// Whether to try the primal–dual active-set sweep first (default true). Turn it off for
@@ -52,7 +53,7 @@ class NnlsSolver {
   NnlsSolver& setPrimalDual(bool on) { primalDual_ = on; return *this; }
 
   SolverInfo info() const { return info_; }
-  /// Factorisations done by the last solve (each costs O(|F|³)).
+  /// Free-set solves done by the last solve (sweeps plus Lawson–Hanson steps).
   int iterations() const { return iterations_; }
   /// Whether the last solve needed the Lawson–Hanson fallback.
   bool usedFallback() const { return fallback_; }
@@ -66,15 +67,19 @@ class NnlsSolver {
 
  private:
   bool solveFree(const Eigen::Ref<const Eigen::VectorXd>& b);  // z_F = G_FF^{-1} b_F, z_B = 0
+  bool unconstrained(const Eigen::Ref<const Eigen::VectorXd>& b);  // z = G^{-1} b
   void gradient(const Eigen::Ref<const Eigen::VectorXd>& b, const Eigen::VectorXd& x);
   bool primalDual(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x);
   SolverInfo lawsonHanson(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x);
   double kktError(const Eigen::Ref<const Eigen::VectorXd>& b, const Eigen::Ref<const Eigen::VectorXd>& x);
 
   Eigen::MatrixXd gram_;
-  Eigen::MatrixXd chol_;    // workspace for the free block's Cholesky factor
+  dense::ActiveCholesky chol_;  // factor of the free block, updated as the free set changes
+  std::vector<char> inSet_;
+  Eigen::MatrixXd full_;  // Cholesky factor of the whole G, made on the first cold solve
+  enum class FullFactor { NotYet, Ready, Singular } fullFactor_ = FullFactor::NotYet;
+  double ridgeAbs_ = 0;
   Eigen::VectorXd z_, grad_, xw_, rhs_;
-  std::vector<int> freeIdx_;
   std::vector<char> free_, newFree_, excluded_;
   double maxDiag_ = 0;
   double tol_ = 1e-10, ridge_ = 1e-12;
