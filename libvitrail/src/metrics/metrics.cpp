@@ -7,7 +7,21 @@
 
 namespace vitrail {
 
-double snr(const Ltm& truth, const Ltm& estimate) {
+namespace {
+double snrBanded(const Ltm& truth, const Ltm& estimate);
+}
+
+double snr(const Ltm& truthIn, const Ltm& estimateIn) {
+  // Coded LTMs are compared through their decoded bands.
+  const Ltm truth = truthIn.kind() == LtmKind::Coded ? truthIn.decode() : Ltm();
+  const Ltm estimate = estimateIn.kind() == LtmKind::Coded ? estimateIn.decode() : Ltm();
+  const Ltm& T = truthIn.kind() == LtmKind::Coded ? truth : truthIn;
+  const Ltm& E = estimateIn.kind() == LtmKind::Coded ? estimate : estimateIn;
+  return snrBanded(T, E);
+}
+
+namespace {
+double snrBanded(const Ltm& truth, const Ltm& estimate) {
   const BandGeometry &a = truth.geometry(), &b = estimate.geometry();
   require(a.camera() == b.camera() && a.light() == b.light() && a.mapping() == b.mapping(),
           "snr: the LTMs have different geometries: ", a.describe(), " vs ", b.describe());
@@ -38,6 +52,7 @@ double snr(const Ltm& truth, const Ltm& estimate) {
   if (error == 0) return std::numeric_limits<double>::infinity();
   return 10.0 * std::log10(signal / error);
 }
+}  // namespace
 
 double psnr(ConstImageView image, ConstImageView reference, double peak) {
   require(image.width == reference.width && image.height == reference.height && image.channels == reference.channels,

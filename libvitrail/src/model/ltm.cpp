@@ -49,9 +49,85 @@ Ltm Ltm::fromBand(const BandGeometry& geometry, int channels, std::vector<float>
 }
 
 std::int64_t Ltm::nonZeros() const {
+  if (kind_ == LtmKind::Coded) return std::int64_t(terms_.size());
   std::int64_t n = 0;
   for (float v : band_) n += v != 0.f;
   return n;
+}
+
+void AtomSet::validate() const {
+  require(count >= 1 && count <= 65536, "AtomSet: the atom count must be in [1, 65536], got ", count);
+  require(window >= 1 && window % 2 == 1, "AtomSet: the atom window must be a positive odd number, got ", window);
+  require(atoms.size() == std::size_t(count) * window * window, "AtomSet: ", atoms.size(), " values for ", count,
+          " atoms of ", window, "x", window);
+  for (int k = 0; k < count; ++k)
+    for (int i = 0; i < window * window; ++i) {
+      const float v = atom(k)[i];
+      require(std::isfinite(v) && v >= 0.f, "AtomSet: atom ", k, " has a negative or non-finite value (", v,
+              ") at cell ", i);
+    }
+}
+
+Ltm Ltm::fromCodes(const BandGeometry& geometry, int channels, std::shared_ptr<const AtomSet> atoms,
+                   std::vector<std::uint64_t> rowStart, std::vector<CodeTerm> terms, Coupling coupling) {
+  require(channels >= 1, "Ltm.from_codes: channels must be at least 1, got ", channels);
+  require(atoms != nullptr, "Ltm.from_codes: no atoms given");
+  atoms->validate();
+  require(atoms->window <= geometry.window(), "Ltm.from_codes: atoms are ", atoms->window, "x", atoms->window,
+          " but the window is only ", geometry.window());
+  Ltm t;
+  t.geometry_ = geometry;
+  t.channels_ = channels;
+  t.coupling_ = coupling;
+  t.kind_ = LtmKind::Coded;
+  const std::size_t rows = std::size_t(geometry.cameraPixels()) * channels * t.slots();
+  require(rowStart.size() == rows + 1, "Ltm.from_codes: row index has ", rowStart.size(), " entries, expected ",
+          rows + 1);
+  require(rowStart.front() == 0 && rowStart.back() == terms.size(),
+          "Ltm.from_codes: row index must start at 0 and end at the term count (", terms.size(), ")");
+  const int o = (geometry.window() - atoms->window) / 2;
+  for (std::size_t r = 0; r < rows; ++r) {
+    require(rowStart[r] <= rowStart[r + 1], "Ltm.from_codes: row index decreases at row ", r);
+    for (std::uint64_t e = rowStart[r]; e < rowStart[r + 1]; ++e) {
+      const CodeTerm& term = terms[e];
+      require(term.atom < atoms->count, "Ltm.from_codes: row ", r, " term ", e - rowStart[r], " uses atom ",
+              term.atom, " but the dictionary has ", atoms->count);
+      require(std::abs(int(term.dx)) <= o && std::abs(int(term.dy)) <= o, "Ltm.from_codes: row ", r, " term ",
+              e - rowStart[r], " shifts by (", int(term.dx), ", ", int(term.dy), ") but the window allows at most ", o);
+      require(std::isfinite(term.weight) && term.weight >= 0.f, "Ltm.from_codes: row ", r, " term ",
+              e - rowStart[r], " has weight ", term.weight, "; weights must be finite and non-negative");
+    }
+  }
+  t.atoms_ = std::move(atoms);
+  t.rowStart_ = std::move(rowStart);
+  t.terms_ = std::move(terms);
+  return t;
+}
+
+Ltm Ltm::decode() const {
+  if (kind_ == LtmKind::Banded) return *this;
+  Ltm out = zeros(geometry_, channels_, coupling_);
+  out.metadata_ = metadata_;
+  const int w = geometry_.window(), wd = atoms_->window, o = atomOffset(), nu = geometry_.nu();
+  const int S = slots();
+  for (int y = 0; y < geometry_.camera().height; ++y)
+    for (int x = 0; x < geometry_.camera().width; ++x) {
+      const Anchor a = geometry_.anchor(x, y);
+      for (int c = 0; c < channels_; ++c)
+        for (int s = 0; s < S; ++s) {
+          float* row = out.weights(x, y, c) + s * nu;
+          const std::size_t r = rowIndex(x, y, c, s);
+          for (const CodeTerm* e = termsBegin(r); e != termsEnd(r); ++e) {
+            const float* atom = atoms_->atom(e->atom);
+            for (int i = 0; i < wd; ++i)
+              for (int j = 0; j < wd; ++j) {
+                const int wi = i + o + e->dy, wj = j + o + e->dx;
+                if (geometry_.cellInside(a, wi, wj)) row[wi * w + wj] += e->weight * atom[i * wd + j];
+              }
+          }
+        }
+    }
+  return out;
 }
 
 void clearStructuralZeros(Ltm& ltm) {

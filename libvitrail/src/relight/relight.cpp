@@ -56,6 +56,48 @@ inline float windowDot(const float* weights, const float* plane, int stride, int
   return acc;
 }
 
+// Coded rows (eqs. 8, 11): y = sum_t weight_t * (shifted atom_t . light window), straight from
+// the codes; s terms cost s w_d^2 multiply-adds, and no band is ever decoded.
+void relightCoded(const Ltm& ltm, const PaddedPlanes& planes, ImageView out, int threads) {
+  const BandGeometry& g = ltm.geometry();
+  const AtomSet& atoms = ltm.atoms();
+  const int wd = atoms.window, o = ltm.atomOffset(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
+  const int Wl = g.light().width, Hl = g.light().height;
+  parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
+    const int y = int(yy);
+    for (int x = 0; x < g.camera().width; ++x) {
+      const Anchor a = g.anchor(x, y);
+      const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
+      float* dst = out.pixel(y, x);
+      for (int c = 0; c < C; ++c) {
+        float acc = 0.f;
+        for (int s = 0; s < S; ++s) {
+          const float* plane = planes.plane(planes.channels == 1 ? 0 : (S == 1 ? c : s));
+          const std::size_t r = ltm.rowIndex(x, y, c, s);
+          for (const CodeTerm* e = ltm.termsBegin(r); e != ltm.termsEnd(r); ++e) {
+            const float* atom = atoms.atom(e->atom);
+            // Top-left window cell of the shifted atom, in padded light coordinates.
+            const int u0 = a.x + o + e->dx, v0 = a.y + o + e->dy;
+            if (inside) {
+              acc += e->weight * windowDot(atom, plane + std::size_t(v0) * planes.width + u0, planes.width, wd);
+            } else {
+              float dot = 0.f;
+              for (int i = 0; i < wd; ++i)
+                for (int j = 0; j < wd; ++j) {
+                  const int u = u0 + j - h, v = v0 + i - h;  // unpadded light coordinates
+                  if (u < 0 || v < 0 || u >= Wl || v >= Hl) continue;
+                  dot += atom[i * wd + j] * plane[std::size_t(v + h) * planes.width + u + h];
+                }
+              acc += e->weight * dot;
+            }
+          }
+        }
+        dst[c] = acc;
+      }
+    }
+  });
+}
+
 }  // namespace
 
 void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
@@ -68,6 +110,7 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   // Some windows reach further than h outside the plane only with wild affine maps; clamp
   // the anchor into the padded range and treat such windows cell by cell.
   const PaddedPlanes planes = padLight(light, h);
+  if (ltm.kind() == LtmKind::Coded) return relightCoded(ltm, planes, out, threads);
   const int nu = g.nu();
   parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
     const int y = int(yy);

@@ -1,0 +1,76 @@
+"""Coded LTMs (codes against a shared dictionary, with window shifts): relighting straight from
+the codes must equal relighting the decoded band, and decoding must place shifted atoms where
+the convention says."""
+import numpy as np
+import pytest
+
+import vitrail
+
+
+def random_coded(rng, camera, light, window, wd, K, channels, terms_per_row=3, coupled=False):
+    g = vitrail.BandGeometry(camera_size=camera, light_size=light, window=window)
+    atoms = rng.random((K, wd, wd)).astype(np.float32)
+    atoms /= atoms.sum(axis=(1, 2), keepdims=True)
+    S = channels if coupled else 1
+    rows = camera[0] * camera[1] * channels * S
+    counts = rng.integers(0, terms_per_row + 1, size=rows)
+    row_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint64)
+    n = int(row_start[-1])
+    o = (window - wd) // 2
+    atom = rng.integers(0, K, size=n)
+    dx = rng.integers(-o, o + 1, size=n)
+    dy = rng.integers(-o, o + 1, size=n)
+    weight = rng.random(n).astype(np.float32)
+    ltm = vitrail.Ltm.from_codes(atoms, row_start, atom, dx, dy, weight, g, channels, coupled=coupled)
+    return g, ltm, (atoms, row_start, atom, dx, dy, weight)
+
+
+@pytest.mark.parametrize("camera,light", [((24, 20), (12, 10)), ((9, 7), (13, 11)), ((16, 16), (16, 16))])
+@pytest.mark.parametrize("coupled", [False, True])
+def test_coded_relight_equals_decoded_relight(camera, light, coupled):
+    rng = np.random.default_rng(7)
+    g, ltm, _ = random_coded(rng, camera, light, window=9, wd=5, K=12, channels=3, coupled=coupled)
+    assert ltm.kind == "coded"
+    dense = ltm.decode()
+    assert dense.kind == "banded"
+    light_img = rng.random((light[1], light[0], 3)).astype(np.float32)
+    a = ltm.relight(light_img)
+    b = dense.relight(light_img)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(ltm.band(), dense.band())
+
+
+def test_decode_places_shifted_atom_by_convention():
+    rng = np.random.default_rng(3)
+    g = vitrail.BandGeometry(camera_size=(8, 8), light_size=(8, 8), window=7)
+    atoms = np.zeros((1, 3, 3), np.float32)
+    atoms[0, 0, 2] = 1.0  # top-right cell of the atom
+    rows = 8 * 8
+    row_start = np.zeros(rows + 1, np.uint64)
+    row_start[1 + (4 * 8 + 4):] = 1  # one term at pixel (x=4, y=4)
+    ltm = vitrail.Ltm.from_codes(atoms, row_start, [0], [1], [-2], [0.5], g, 1)
+    band = ltm.band()
+    # atom cell (0, 2) -> window cell (0 + o + dy, 2 + o + dx) with o = (7 - 3) // 2 = 2
+    expect = np.zeros((7, 7), np.float32)
+    expect[0 + 2 - 2, 2 + 2 + 1] = 0.5
+    np.testing.assert_array_equal(band[4, 4, 0], expect)
+    assert band.sum() == pytest.approx(0.5)
+
+
+def test_from_codes_rejects_bad_terms():
+    g = vitrail.BandGeometry(camera_size=(2, 1), light_size=(2, 1), window=5)
+    atoms = np.full((2, 3, 3), 1 / 9, np.float32)
+    ok = dict(atoms=atoms, row_start=[0, 1, 1], atom=[1], dx=[0], dy=[0], weight=[1.0], geometry=g, channels=1)
+    vitrail.Ltm.from_codes(**ok)
+    with pytest.raises(ValueError, match="atom 2"):
+        vitrail.Ltm.from_codes(**{**ok, "atom": [2]})
+    with pytest.raises(ValueError, match="shifts by"):
+        vitrail.Ltm.from_codes(**{**ok, "dx": [2]})
+    with pytest.raises(ValueError, match="weight"):
+        vitrail.Ltm.from_codes(**{**ok, "weight": [-1.0]})
+    with pytest.raises(ValueError, match="row index"):
+        vitrail.Ltm.from_codes(**{**ok, "row_start": [0, 1]})
+    with pytest.raises(ValueError, match="negative or non-finite"):
+        bad = atoms.copy()
+        bad[1, 0, 0] = -1
+        vitrail.Ltm.from_codes(**{**ok, "atoms": bad})
