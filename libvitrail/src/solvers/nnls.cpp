@@ -226,7 +226,9 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
     x.setZero();
     chol_.reset(gram_.data(), n, n, ridgeAbs_);
   } else {
-    x = x.cwiseMax(0.0);
+    // Rank-deficient G: Lawson–Hanson from the origin keeps the free columns independent,
+    // so the answer is a basic solution (at most rank(G) non-zeros); a warm start could not.
+    x.setZero();
   }
   info_ = lawsonHanson(b, x);
   kkt_ = kktError(b, x);

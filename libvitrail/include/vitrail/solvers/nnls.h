@@ -48,8 +48,8 @@ class NnlsSolver {
   /// keeps rank-deficient G (P ≤ ν) factorisable at no visible cost to the objective.
   NnlsSolver& setRidge(double ridge) { ridge_ = ridge; return *this; }
   /// Whether to try the primal–dual active-set sweep first (default true). Turn it off for
-  /// rank-deficient G (P ≤ ν): Lawson–Hanson from the start point then gives the sparse
-  /// minimiser (at most P non-zeros) rather than a ridge-flavoured dense one.
+  /// rank-deficient G (P ≤ ν): Lawson–Hanson from zero (warm starts are then ignored) gives
+  /// a basic minimiser (at most rank(G) non-zeros) rather than a ridge-flavoured dense one.
   NnlsSolver& setPrimalDual(bool on) { primalDual_ = on; return *this; }
 
   SolverInfo info() const { return info_; }
