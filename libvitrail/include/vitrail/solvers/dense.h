@@ -92,8 +92,10 @@ class ActiveCholesky {
     }
     double d = gt[t] + ridge_;
     for (int p = 0; p < k_; ++p) d -= row[p] * row[p];
+    // A dependent column leaves a pivot of order ridge·(1 + |l|²), far below this threshold
+    // (the ridge is ~1e-13 of the diagonal): keep the set's columns independent.
     const double scale = gt[t] + ridge_;
-    if (!(d > 1e-13 * scale) || !std::isfinite(d)) return false;
+    if (!(d > 1e-10 * scale) || !std::isfinite(d)) return false;
     for (int p = 0; p < k_; ++p) col(p)[k_] = row[p];
     col(k_)[k_] = std::sqrt(d);
     idx_[k_++] = t;

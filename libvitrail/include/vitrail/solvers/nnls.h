@@ -44,7 +44,7 @@ class NnlsSolver {
   NnlsSolver& setTolerance(double tol) { tol_ = tol; return *this; }
   /// Lawson–Hanson outer iteration limit (default 0 = 3 n).
   NnlsSolver& setMaxIterations(int iters) { maxIterations_ = iters; return *this; }
-  /// Relative ridge added to the free block's diagonal before factorising (default 1e-12; takes effect at the next compute()):
+  /// Relative ridge added to the free block's diagonal before factorising (default 1e-13; takes effect at the next compute()):
   /// keeps rank-deficient G (P ≤ ν) factorisable at no visible cost to the objective.
   NnlsSolver& setRidge(double ridge) { ridge_ = ridge; return *this; }
   /// Whether to try the primal–dual active-set sweep first (default true). Turn it off for
@@ -82,7 +82,7 @@ class NnlsSolver {
   Eigen::VectorXd z_, grad_, xw_, rhs_;
   std::vector<char> free_, newFree_, excluded_;
   double maxDiag_ = 0;
-  double tol_ = 1e-10, ridge_ = 1e-12;
+  double tol_ = 1e-10, ridge_ = 1e-13;
   int maxIterations_ = 0;
   bool primalDual_ = true;
   SolverInfo info_ = SolverInfo::Success;
