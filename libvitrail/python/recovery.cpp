@@ -25,6 +25,7 @@ void bindRecovery(py::module_& m) {
           cb.rethrow();
           throw;
         }
+        cb.rethrow();  // a callback error on a report that did not cancel (e.g. the last)
         return out;
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::kw_only(), py::arg("threads") = 0,

@@ -33,8 +33,12 @@ void ProgressTracker::advance(std::int64_t n) {
   if (done - lastReported_.load(std::memory_order_relaxed) < step) return;
   std::unique_lock<std::mutex> lock(mutex_, std::try_to_lock);
   if (!lock.owns_lock()) return;
-  lastReported_.store(done, std::memory_order_relaxed);
-  if (!callback_(double(std::min(done, total_)) / double(total_))) cancelled_.store(true);
+  // Re-read under the lock: another thread may have reported a later count meanwhile, and
+  // the fractions a caller sees must never go backwards.
+  const std::int64_t now = std::min(done_.load(std::memory_order_relaxed), total_);
+  if (now <= lastReported_.load(std::memory_order_relaxed)) return;
+  lastReported_.store(now, std::memory_order_relaxed);
+  if (!callback_(double(now) / double(total_))) cancelled_.store(true);
 }
 
 void ProgressTracker::throwIfCancelled(const char* what) const {
@@ -44,6 +48,8 @@ void ProgressTracker::throwIfCancelled(const char* what) const {
 void ProgressTracker::finish() {
   if (!callback_ || cancelled()) return;
   std::lock_guard<std::mutex> lock(mutex_);
+  if (lastReported_.load() >= total_) return;  // 1.0 was already reported
+  lastReported_.store(total_);
   if (!callback_(1.0)) cancelled_.store(true);
 }
 

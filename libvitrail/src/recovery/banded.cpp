@@ -118,8 +118,8 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     std::lock_guard<std::mutex> lock(kktMutex);
     maxKkt = std::max(maxKkt, localKkt);
   });
-  progress.throwIfCancelled("recover_banded");
   progress.finish();
+  progress.throwIfCancelled("recover_banded");
 
   Metadata& md = ltm.metadata();
   md["method"] = std::string("eq7-nnls");

@@ -109,9 +109,7 @@ class ImageStack {
   ImageStack() = default;
   ImageStack(int count, int height, int width, int channels, float fill = 0.f)
       : count_(count), height_(height), width_(width), channels_(channels),
-        pixels_(std::size_t(count) * height * width * channels, fill) {
-    require(count >= 0 && height >= 0 && width >= 0 && channels >= 0, "ImageStack: negative size");
-  }
+        pixels_(checked(count, height, width, channels), fill) {}
   int count() const { return count_; }
   int height() const { return height_; }
   int width() const { return width_; }
@@ -123,6 +121,11 @@ class ImageStack {
   std::vector<float>& pixels() { return pixels_; }
 
  private:
+  // Checked before allocating: a negative size must not wrap into a huge allocation.
+  static std::size_t checked(int p, int h, int w, int c) {
+    require(p >= 0 && h >= 0 && w >= 0 && c >= 0, "ImageStack: negative size (", p, ", ", h, ", ", w, ", ", c, ")");
+    return std::size_t(p) * h * w * c;
+  }
   int count_ = 0, height_ = 0, width_ = 0, channels_ = 0;
   std::vector<float> pixels_;
 };

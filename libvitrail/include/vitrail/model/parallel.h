@@ -32,7 +32,8 @@ class ProgressTracker {
   bool cancelled() const { return cancelled_.load(std::memory_order_relaxed); }
   /// Throws Cancelled if the callback asked to stop.
   void throwIfCancelled(const char* what) const;
-  /// Reports completion (fraction 1).
+  /// Reports completion (fraction 1) unless it was reported already; the callback may still
+  /// cancel here, so call `throwIfCancelled` after it.
   void finish();
 
  private:

@@ -1,0 +1,471 @@
+// NnlsSolver (eq. 7's per-pixel solver): KKT conditions on random problems, a brute-force
+// oracle on small ones, warm starts, repeated use of one object, degenerate sizes and inputs.
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <numeric>
+#include <cmath>
+#include <limits>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "vitrail/model/error.h"
+#include "vitrail/solvers/nnls.h"
+
+using namespace vitrail;
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+
+namespace {
+
+// Stated tolerance of the KKT checks, relative to s = max(|b|_inf, max_i G_ii |x|_inf).
+constexpr double kKktTol = 1e-8;
+
+MatrixXd gaussian(int rows, int cols, std::mt19937_64& rng) {
+  std::normal_distribution<double> n(0.0, 1.0);
+  MatrixXd A(rows, cols);
+  for (int j = 0; j < cols; ++j)
+    for (int i = 0; i < rows; ++i) A(i, j) = n(rng);
+  return A;
+}
+
+VectorXd gaussianVec(int n, std::mt19937_64& rng) { return gaussian(n, 1, rng).col(0); }
+
+VectorXd uniformVec(int n, double lo, double hi, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(lo, hi);
+  VectorXd v(n);
+  for (int i = 0; i < n; ++i) v[i] = u(rng);
+  return v;
+}
+
+double objective(const MatrixXd& A, const VectorXd& y, const VectorXd& x) {
+  return 0.5 * (A * x - y).squaredNorm();
+}
+
+// Largest relative KKT violation of x for min 1/2 x'Gx - b'x s.t. x >= 0, or +inf if infeasible.
+double kktViolation(const MatrixXd& G, const VectorXd& b, const VectorXd& x) {
+  if (!x.allFinite() || (x.array() < 0).any()) return std::numeric_limits<double>::infinity();
+  const VectorXd g = G * x - b;
+  const double scale = std::max({b.size() ? b.lpNorm<Eigen::Infinity>() : 0.0,
+                                 G.size() ? G.diagonal().cwiseAbs().maxCoeff() * x.lpNorm<Eigen::Infinity>() : 0.0,
+                                 1e-300});
+  double worst = 0;
+  for (int i = 0; i < x.size(); ++i) worst = std::max(worst, x[i] > 0 ? std::abs(g[i]) : std::max(0.0, -g[i]));
+  return worst / scale;
+}
+
+// The exact NNLS minimum by enumeration: the optimum is the least-squares solution on its
+// support, so min over supports F whose LS solution is non-negative of the objective is exact.
+double bruteForceMinimum(const MatrixXd& A, const VectorXd& y) {
+  const int n = int(A.cols());
+  double best = 0.5 * y.squaredNorm();  // F = {} (x = 0)
+  for (unsigned mask = 1; mask < (1u << n); ++mask) {
+    std::vector<int> F;
+    for (int i = 0; i < n; ++i)
+      if (mask & (1u << i)) F.push_back(i);
+    MatrixXd AF(A.rows(), F.size());
+    for (std::size_t k = 0; k < F.size(); ++k) AF.col(k) = A.col(F[k]);
+    const VectorXd z = AF.completeOrthogonalDecomposition().solve(y);
+    if ((z.array() < 0).any()) continue;
+    best = std::min(best, 0.5 * (AF * z - y).squaredNorm());
+  }
+  return best;
+}
+
+struct Problem {
+  MatrixXd A;
+  VectorXd y;
+  MatrixXd G() const { return A.transpose() * A; }
+  VectorXd b() const { return A.transpose() * y; }
+};
+
+Problem makeProblem(const std::string& kind, std::mt19937_64& rng, int m, int n) {
+  Problem p;
+  if (kind == "gaussian") {
+    p.A = gaussian(m, n, rng);
+    p.y = gaussianVec(m, rng);
+  } else if (kind == "duplicated") {
+    const int k = std::max(1, n / 2);
+    MatrixXd B = gaussian(m, k, rng);
+    p.A.resize(m, n);
+    for (int j = 0; j < n; ++j) p.A.col(j) = (1.0 + (j / k)) * B.col(j % k);
+    p.y = gaussianVec(m, rng);
+  } else if (kind == "nonnegative") {
+    std::uniform_real_distribution<double> u(0, 1);
+    p.A = gaussian(m, n, rng).cwiseAbs();
+    VectorXd x0 = uniformVec(n, 0, 1, rng);
+    for (int i = 0; i < n; ++i)
+      if (u(rng) < 0.5) x0[i] = 0;
+    p.y = p.A * x0 + 0.01 * gaussianVec(m, rng);
+  } else if (kind == "negative") {
+    p.A = gaussian(m, n, rng);
+    p.y = -p.A * uniformVec(n, 0.5, 1.0, rng);
+  } else if (kind == "ill") {
+    const MatrixXd U = gaussian(m, n, rng).householderQr().householderQ() * MatrixXd::Identity(m, n);
+    const MatrixXd V = gaussian(n, n, rng).householderQr().householderQ();
+    VectorXd s(n);
+    for (int i = 0; i < n; ++i) s[i] = std::pow(10.0, -6.0 * i / std::max(1, n - 1));
+    p.A = U * s.asDiagonal() * V.transpose();
+    p.y = gaussianVec(m, rng);
+  } else {
+    ADD_FAILURE() << "unknown kind " << kind;
+  }
+  return p;
+}
+
+}  // namespace
+
+class NnlsRandom : public ::testing::TestWithParam<std::tuple<std::string, int, int>> {};
+
+TEST_P(NnlsRandom, KktHoldsAndStatusIsSuccess) {
+  const auto& [kind, m, n] = GetParam();
+  for (int seed = 0; seed < 8; ++seed) {
+    std::mt19937_64 rng(1000 * seed + m + 7 * n);
+    const Problem p = makeProblem(kind, rng, m, n);
+    NnlsSolver s(p.G());
+    VectorXd x(n);
+    const SolverInfo info = s.solve(p.b(), x);
+    EXPECT_EQ(info, SolverInfo::Success) << kind << " seed " << seed;
+    EXPECT_LE(kktViolation(p.G(), p.b(), x), kKktTol) << kind << " seed " << seed;
+    EXPECT_LE(s.kktViolation(), 1e-7);
+    // The solver's own objective is 1/2 x'Gx - b'x.
+    EXPECT_NEAR(s.objective(p.b(), x), objective(p.A, p.y, x) - 0.5 * p.y.squaredNorm(),
+                1e-9 * (1 + p.y.squaredNorm()));
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Shapes, NnlsRandom,
+                         ::testing::Values(std::make_tuple("gaussian", 105, 81), std::make_tuple("gaussian", 81, 81),
+                                           std::make_tuple("gaussian", 40, 81), std::make_tuple("duplicated", 60, 30),
+                                           std::make_tuple("nonnegative", 105, 81),
+                                           std::make_tuple("negative", 50, 30), std::make_tuple("ill", 105, 81)));
+
+class NnlsBruteForce : public ::testing::TestWithParam<std::tuple<std::string, int, int>> {};
+
+TEST_P(NnlsBruteForce, ObjectiveEqualsEnumeratedOptimum) {
+  const auto& [kind, m, n] = GetParam();
+  for (int seed = 0; seed < 12; ++seed) {
+    std::mt19937_64 rng(77 + 31 * seed + m * n);
+    const Problem p = makeProblem(kind, rng, m, n);
+    const double fStar = bruteForceMinimum(p.A, p.y);
+    for (bool pd : {true, false}) {
+      NnlsSolver s(p.G());
+      s.setPrimalDual(pd);
+      VectorXd x(n);
+      s.solve(p.b(), x);
+      ASSERT_TRUE((x.array() >= 0).all());
+      const double f = objective(p.A, p.y, x);
+      EXPECT_NEAR(f, fStar, 1e-9 * (1 + fStar)) << kind << " seed " << seed << " primalDual " << pd;
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Small, NnlsBruteForce,
+                         ::testing::Values(std::make_tuple("gaussian", 20, 8), std::make_tuple("gaussian", 8, 8),
+                                           std::make_tuple("gaussian", 4, 8), std::make_tuple("duplicated", 12, 8),
+                                           std::make_tuple("nonnegative", 15, 9), std::make_tuple("negative", 12, 7)));
+
+TEST(NnlsSolver, WarmStartsAndPrimalDualOffReachTheSameObjective) {
+  std::mt19937_64 rng(5);
+  for (const char* kind : {"gaussian", "duplicated", "nonnegative", "ill"}) {
+    const Problem p = makeProblem(kind, rng, 105, 81);
+    const MatrixXd G = p.G();
+    const VectorXd b = p.b();
+    NnlsSolver s(G);
+    VectorXd x0(81);
+    ASSERT_EQ(s.solve(b, x0), SolverInfo::Success);
+    const double f0 = s.objective(b, x0);
+    const double tol = 1e-9 * (std::abs(f0) + 1);
+    const VectorXd starts[] = {x0, uniformVec(81, 0, 2, rng), gaussianVec(81, rng), VectorXd::Zero(81)};
+    for (const VectorXd& start : starts)
+      for (bool pd : {true, false}) {
+        s.setPrimalDual(pd);
+        VectorXd x = start;
+        EXPECT_EQ(s.solve(b, x, /*warmStart=*/true), SolverInfo::Success) << kind;
+        EXPECT_NEAR(s.objective(b, x), f0, tol) << kind << " primalDual " << pd;
+        EXPECT_LE(kktViolation(G, b, x), kKktTol) << kind;
+      }
+    s.setPrimalDual(true);
+    // From the optimum, one factorisation confirms it.
+    VectorXd x = x0;
+    s.solve(b, x, true);
+    EXPECT_EQ(s.iterations(), 1) << kind;
+    EXPECT_FALSE(s.usedFallback()) << kind;
+  }
+}
+
+TEST(NnlsSolver, NonFiniteWarmStartIsIgnored) {
+  std::mt19937_64 rng(6);
+  const Problem p = makeProblem("gaussian", rng, 30, 10);
+  NnlsSolver s(p.G());
+  VectorXd ref(10);
+  s.solve(p.b(), ref);
+  VectorXd x = VectorXd::Constant(10, std::numeric_limits<double>::quiet_NaN());
+  EXPECT_EQ(s.solve(p.b(), x, true), SolverInfo::Success);
+  EXPECT_NEAR(s.objective(p.b(), x), s.objective(p.b(), ref), 1e-12 * (1 + std::abs(s.objective(p.b(), ref))));
+}
+
+TEST(NnlsSolver, RepeatedComputeAndSolveOnOneObject) {
+  std::mt19937_64 rng(7);
+  const Problem p1 = makeProblem("gaussian", rng, 40, 25);
+  const Problem p2 = makeProblem("nonnegative", rng, 30, 12);
+  const Problem p3 = makeProblem("gaussian", rng, 5, 9);  // rank-deficient G
+  auto fresh = [](const Problem& p) {
+    NnlsSolver s(p.G());
+    VectorXd x(p.A.cols());
+    s.solve(p.b(), x);
+    return x;
+  };
+  const VectorXd r1 = fresh(p1), r2 = fresh(p2), r3 = fresh(p3);
+  NnlsSolver s;
+  for (int round = 0; round < 3; ++round) {
+    for (const auto* pr : {&p1, &p3, &p2, &p1}) {
+      s.compute(pr->G());
+      EXPECT_EQ(s.size(), pr->A.cols());
+      VectorXd x(pr->A.cols());
+      s.solve(pr->b(), x);
+      const VectorXd& ref = pr == &p1 ? r1 : pr == &p2 ? r2 : r3;
+      EXPECT_EQ(x, ref) << "round " << round;  // bit-identical to a fresh solver
+      // Solving twice in a row gives the same answer as well.
+      VectorXd x2(pr->A.cols());
+      s.solve(pr->b(), x2);
+      EXPECT_EQ(x2, ref);
+    }
+  }
+  // Many right-hand sides on one factorised Gram (the per-window use in recovery).
+  s.compute(p1.G());
+  for (int k = 0; k < 20; ++k) {
+    const VectorXd y = gaussianVec(40, rng);
+    const VectorXd b = p1.A.transpose() * y;
+    VectorXd x(25);
+    EXPECT_EQ(s.solve(b, x), SolverInfo::Success);
+    EXPECT_LE(kktViolation(p1.G(), b, x), kKktTol);
+  }
+}
+
+TEST(NnlsSolver, EmptyProblem) {
+  NnlsSolver s(MatrixXd(0, 0));
+  VectorXd x(0);
+  EXPECT_EQ(s.solve(VectorXd(0), x), SolverInfo::Success);
+  EXPECT_EQ(s.size(), 0);
+  EXPECT_EQ(s.iterations(), 0);
+}
+
+TEST(NnlsSolver, OneVariableClosedForm) {
+  NnlsSolver s;
+  for (double g : {0.25, 1.0, 9.0})
+    for (double b : {-3.0, 0.0, 2.0, 1e-8}) {
+      s.compute(MatrixXd::Constant(1, 1, g));
+      VectorXd x = VectorXd::Constant(1, 5.0);
+      EXPECT_EQ(s.solve(VectorXd::Constant(1, b), x), SolverInfo::Success);
+      EXPECT_NEAR(x[0], std::max(0.0, b / g), 1e-10 * std::abs(b / g)) << "g " << g << " b " << b;
+      VectorXd w = VectorXd::Constant(1, 5.0);
+      EXPECT_EQ(s.solve(VectorXd::Constant(1, b), w, true), SolverInfo::Success);
+      EXPECT_NEAR(w[0], std::max(0.0, b / g), 1e-10 * std::abs(b / g));
+    }
+}
+
+TEST(NnlsSolver, ZeroGramAndZeroRhs) {
+  NnlsSolver s(MatrixXd::Zero(4, 4));
+  VectorXd x = VectorXd::Ones(4);
+  EXPECT_EQ(s.solve(VectorXd::Zero(4), x), SolverInfo::Success);
+  EXPECT_EQ(x, VectorXd::Zero(4));
+  std::mt19937_64 rng(8);
+  const Problem p = makeProblem("gaussian", rng, 20, 6);
+  s.compute(p.G());
+  x.setOnes(6);
+  EXPECT_EQ(s.solve(VectorXd::Zero(6), x, true), SolverInfo::Success);
+  EXPECT_EQ(x, VectorXd::Zero(6));
+}
+
+TEST(NnlsSolver, OrthogonalColumnsGiveClippedProjection) {
+  std::mt19937_64 rng(9);
+  const MatrixXd Q = gaussian(30, 12, rng).householderQr().householderQ() * MatrixXd::Identity(30, 12);
+  const VectorXd y = gaussianVec(30, rng);
+  NnlsSolver s(Q.transpose() * Q);
+  VectorXd x(12);
+  EXPECT_EQ(s.solve(Q.transpose() * y, x), SolverInfo::Success);
+  EXPECT_LE((x - (Q.transpose() * y).cwiseMax(0.0)).lpNorm<Eigen::Infinity>(), 1e-10);
+}
+
+TEST(NnlsSolver, NonFiniteInputIsInvalidAndZeroed) {
+  std::mt19937_64 rng(10);
+  const Problem p = makeProblem("gaussian", rng, 20, 6);
+  NnlsSolver s(p.G());
+  for (double bad : {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(),
+                     -std::numeric_limits<double>::infinity()}) {
+    VectorXd b = p.b();
+    b[3] = bad;
+    VectorXd x = VectorXd::Ones(6);
+    EXPECT_EQ(s.solve(b, x, true), SolverInfo::InvalidInput);
+    EXPECT_EQ(x, VectorXd::Zero(6));
+    EXPECT_EQ(s.info(), SolverInfo::InvalidInput);
+  }
+  MatrixXd G = p.G();
+  G(1, 2) = G(2, 1) = std::numeric_limits<double>::quiet_NaN();
+  s.compute(G);
+  VectorXd x = VectorXd::Ones(6);
+  EXPECT_EQ(s.solve(p.b(), x), SolverInfo::InvalidInput);
+  EXPECT_EQ(x, VectorXd::Zero(6));
+  // The object recovers after a bad input.
+  s.compute(p.G());
+  EXPECT_EQ(s.solve(p.b(), x), SolverInfo::Success);
+  EXPECT_EQ(s.info(), SolverInfo::Success);
+}
+
+TEST(NnlsSolver, SizeErrorsThrowInvalidArgument) {
+  NnlsSolver s;
+  EXPECT_THROW(s.compute(MatrixXd::Zero(3, 4)), InvalidArgument);
+  s.compute(MatrixXd::Identity(3, 3));
+  VectorXd x(3), bad(2);
+  EXPECT_THROW(s.solve(bad, x), InvalidArgument);
+  EXPECT_THROW(s.solve(VectorXd::Ones(3), bad), InvalidArgument);
+  try {
+    s.solve(VectorXd::Ones(4), x);
+    FAIL() << "no throw";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("n=3"), std::string::npos) << e.what();
+  }
+}
+
+TEST(NnlsSolver, IterationLimitGivesNoConvergenceButFeasiblePoint) {
+  std::mt19937_64 rng(11);
+  const MatrixXd A = gaussian(60, 30, rng).cwiseAbs();
+  const VectorXd y = A * uniformVec(30, 0.5, 1.0, rng);  // dense positive solution: ~30 LH steps
+  NnlsSolver s(A.transpose() * A);
+  s.setPrimalDual(false).setMaxIterations(3);
+  VectorXd x(30);
+  EXPECT_EQ(s.solve(A.transpose() * y, x), SolverInfo::NoConvergence);
+  EXPECT_TRUE(x.allFinite());
+  EXPECT_TRUE((x.array() >= 0).all());
+  EXPECT_LE((x.array() > 0).count(), 3);
+  EXPECT_GT(s.kktViolation(), 1e-6);
+  s.setMaxIterations(0);
+  EXPECT_EQ(s.solve(A.transpose() * y, x), SolverInfo::Success);
+}
+
+TEST(NnlsSolver, UnderdeterminedColdLawsonHansonIsBasic) {
+  // P < n: Lawson-Hanson from zero returns a basic solution (at most P non-zeros, nnls.h).
+  std::mt19937_64 rng(12);
+  for (int trial = 0; trial < 200; ++trial) {
+    const int P = 1 + trial % 4, n = 9;
+    const MatrixXd Ln = gaussian(n, P, rng);  // variables x frames, as L_n in eq. (7)
+    const VectorXd y = gaussianVec(P, rng);
+    NnlsSolver s(Ln * Ln.transpose());
+    s.setPrimalDual(false);
+    VectorXd x(n);
+    s.solve(Ln * y, x);
+    EXPECT_LE((x.array() > 0).count(), P) << "trial " << trial;
+    EXPECT_LE(kktViolation(Ln * Ln.transpose(), Ln * y, x), kKktTol);
+  }
+}
+
+TEST(NnlsSolver, UnderdeterminedWarmLawsonHansonIsBasic) {
+  // nnls.h: with the primal-dual sweep off, "Lawson-Hanson from the start point then gives the
+  // sparse minimiser (at most P non-zeros)". Warm starts with at most P non-zeros, as the
+  // recovery passes from a neighbouring pixel, must keep that.
+  std::mt19937_64 rng(13);
+  int violations = 0, trials = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    const int P = 1 + trial % 4, n = 9;
+    const MatrixXd Ln = gaussian(n, P, rng);
+    const VectorXd y = gaussianVec(P, rng);
+    NnlsSolver s(Ln * Ln.transpose());
+    s.setPrimalDual(false);
+    for (int k = 0; k < 5; ++k) {
+      VectorXd x = VectorXd::Zero(n);
+      std::vector<int> idx(n);
+      std::iota(idx.begin(), idx.end(), 0);
+      std::shuffle(idx.begin(), idx.end(), rng);
+      for (int i = 0; i < P; ++i) x[idx[i]] = uniformVec(1, 0.1, 1.0, rng)[0];
+      s.solve(Ln * y, x, /*warmStart=*/true);
+      ++trials;
+      if ((x.array() > 0).count() > P) ++violations;
+      EXPECT_LE(kktViolation(Ln * Ln.transpose(), Ln * y, x), kKktTol);
+    }
+  }
+  EXPECT_EQ(violations, 0) << violations << " of " << trials
+                           << " warm-started under-determined solves returned more than P non-zeros";
+}
+
+TEST(NnlsSolver, CopiesAreIndependent) {
+  std::mt19937_64 rng(14);
+  const Problem p = makeProblem("gaussian", rng, 40, 20);
+  VectorXd ref(20);
+  NnlsSolver(p.G()).solve(p.b(), ref);
+  NnlsSolver copy;
+  {
+    NnlsSolver original(p.G());
+    VectorXd x(20);
+    original.solve(p.b(), x);  // leaves internal state pointing at its own Gram
+    copy = original;
+  }  // original destroyed
+  VectorXd x(20);
+  EXPECT_EQ(copy.solve(p.b(), x), SolverInfo::Success);
+  EXPECT_EQ(x, ref);
+}
+
+TEST(DenseCholesky, InPlaceFactorAndSolveMatchEigen) {
+  std::mt19937_64 rng(15);
+  for (int k : {1, 2, 5, 17}) {
+    const MatrixXd B = gaussian(k + 3, k, rng);
+    const MatrixXd A = B.transpose() * B;
+    MatrixXd L = A;
+    ASSERT_TRUE(dense::choleskyInPlace(L.data(), k, k));
+    const VectorXd r = gaussianVec(k, rng);
+    VectorXd z = r;
+    dense::choleskySolveInPlace(L.data(), k, k, z.data());
+    EXPECT_LE((A * z - r).norm(), 1e-10 * (1 + r.norm()) * A.norm() / A.ldlt().rcond()) << k;
+    EXPECT_LE((z - A.ldlt().solve(r)).norm(), 1e-8 * (1 + z.norm())) << k;
+  }
+  MatrixXd notPd = MatrixXd::Identity(3, 3);
+  notPd(2, 2) = -1;
+  EXPECT_FALSE(dense::choleskyInPlace(notPd.data(), 3, 3));
+}
+
+TEST(DenseCholesky, ActiveSetAddRemoveMatchesRefactorisation) {
+  // Random add/remove sequences: the updated factor solves (G_FF + rho I) z = r like a fresh one.
+  std::mt19937_64 rng(16);
+  const int n = 24;
+  const MatrixXd B = gaussian(40, n, rng);
+  const MatrixXd G = B.transpose() * B;
+  const double rho = 1e-13 * G.diagonal().maxCoeff();
+  dense::ActiveCholesky chol;
+  chol.reset(G.data(), n, n, rho);
+  std::vector<int> set;
+  std::uniform_int_distribution<int> pick(0, n - 1);
+  for (int step = 0; step < 400; ++step) {
+    const int t = pick(rng);
+    const int pos = chol.find(t);
+    if (pos < 0) {
+      ASSERT_TRUE(chol.add(t)) << "step " << step;
+      set.push_back(t);
+    } else {
+      chol.remove(pos);
+      set.erase(set.begin() + pos);
+    }
+    ASSERT_EQ(chol.size(), int(set.size()));
+    for (int p = 0; p < chol.size(); ++p) ASSERT_EQ(chol.index(p), set[p]);
+    const int k = int(set.size());
+    if (k == 0) continue;
+    MatrixXd GF(k, k);
+    for (int a = 0; a < k; ++a)
+      for (int b = 0; b < k; ++b) GF(a, b) = G(set[a], set[b]) + (a == b ? rho : 0.0);
+    const VectorXd r = gaussianVec(k, rng);
+    VectorXd z = r;
+    chol.solve(z.data());
+    const VectorXd ref = GF.ldlt().solve(r);
+    ASSERT_LE((z - ref).norm(), 1e-8 * (1 + ref.norm())) << "step " << step << " k " << k;
+  }
+  // A column dependent on the set is refused and leaves the set unchanged.
+  MatrixXd D = G;
+  D.col(3) = D.col(1);
+  D.row(3) = D.row(1);
+  chol.reset(D.data(), n, n, rho);
+  ASSERT_TRUE(chol.add(1));
+  EXPECT_FALSE(chol.add(3));
+  EXPECT_EQ(chol.size(), 1);
+  EXPECT_TRUE(chol.add(2));
+}
