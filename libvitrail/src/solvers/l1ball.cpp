@@ -1,0 +1,870 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/solvers/l1ball.h"
+
+#include <algorithm>
+#include <climits>
+#include <cmath>
+#include <limits>
+
+#include "vitrail/model/error.h"
+#include "vitrail/solvers/dense.h"
+#include "vitrail/solvers/detail/l1ball_kernels.h"
+
+namespace vitrail {
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+// A joining column whose pivot² is below this fraction of its diagonal is numerically
+// dependent on the free ones (duplicated atoms, |F| = rank Q): it is skipped for the solve.
+// In exact arithmetic a column with a negative reduced gradient is never dependent, so this
+// only catches rounding; it is deliberately far below what ill-conditioned natural light
+// produces for genuinely distinct atoms.
+constexpr double kDependent = 1e-13;
+// A block's sum within this relative slack of its cap counts as the cap binding.
+constexpr double kBinding = 1e-10;
+constexpr double kTiny = 1e-300;
+
+// Column k of the factored Q = (I ⊗ D) G (I ⊗ D)ᵀ: w = G[:, block c(k)] D_kᵀ, then
+// Q[(b, i), k] = D_i · w_b. Shared by the solver and factoredGram so that both give the same bits.
+void factoredColumn(const Eigen::MatrixXd& dictT, const Eigen::MatrixXd& window, int groups, int k, double* out,
+                    Eigen::VectorXd& w) {
+  const Eigen::Index nu = dictT.rows(), atoms = dictT.cols();
+  const Eigen::Index c = k / atoms, a = k % atoms;
+  w.noalias() = window.middleCols(c * nu, nu) * dictT.col(a);
+  for (Eigen::Index b = 0; b < groups; ++b)
+    Eigen::Map<Eigen::VectorXd>(out + b * atoms, atoms).noalias() = dictT.transpose() * w.segment(b * nu, nu);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Set-up (allocates)
+
+void L1BallSolver::allocate() {
+  const int K = K_;
+  const int defaultCap = factored_ ? groups_ * nu_ + groups_ : 512;
+  cap_ = std::max(1, std::min(K, maxSupport_ > 0 ? maxSupport_ : defaultCap));
+  chol_.resize(cap_, cap_);
+  z_.resize(cap_, groups_);
+  schur_.resize(groups_, groups_);
+  idx_.assign(cap_, -1);
+  pos_.assign(K, -1);
+  activeCaps_.assign(groups_, 0);
+  excluded_.assign(K, 0);
+  capActive_.assign(groups_, 0);
+  colPtr_.assign(cap_, nullptr);
+  cand_.assign(std::max(1, std::min(K, pricing_)), -1);
+  cand2_.assign(K, -1);
+  gmin_.resize(groups_);
+  gmax_.resize(groups_);
+  candBuf_.assign(std::max(1, std::min(K, pricing_)), {0.0, -1});
+  nCand_ = 0;
+  gF_.resize(cap_);
+  d_.resize(cap_);
+  h_.resize(cap_);
+  qw_.resize(K);
+  g_.resize(K);
+  mu_.resize(groups_);
+  muIn_.resize(groups_);
+  theta_.setZero(groups_);
+  thetaStep_.setZero(groups_);
+  thetaOut_.setZero(groups_);
+  sums_.resize(groups_);
+  dsums_.resize(groups_);
+  sRhs_.resize(groups_);
+  for (Eigen::VectorXd* v : {&fx_, &fQx_, &fy_, &fQy_, &fz_, &fQz_, &fgrad_, &fkeep_, &sortBuf_}) v->resize(K);
+  n_ = 0;
+  if (factored_) {
+    const int want = cacheColumnsOpt_ > 0 ? cacheColumnsOpt_ : std::min(K, 128);
+    cacheCols_ = std::min(K, std::max(want, cap_ + 8));
+    cache_.resize(K, cacheCols_);
+    slotOf_.assign(K, -1);
+    slotAtom_.assign(cacheCols_, -1);
+    slotStamp_.assign(cacheCols_, 0);
+    wcol_.resize(groups_ * nu_);
+    u_.resize(groups_ * nu_);
+    v_.resize(groups_ * nu_);
+  } else {
+    cacheCols_ = 0;
+    cache_.resize(0, 0);
+    slotOf_.clear();
+    slotAtom_.clear();
+    slotStamp_.clear();
+  }
+  columnsFormed_ = 0;
+  clock_ = 0;
+}
+
+L1BallSolver& L1BallSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram, int groups) {
+  require(gram.rows() == gram.cols(), "L1BallSolver::compute: Gram matrix must be square, got ", gram.rows(), "x",
+          gram.cols());
+  require(groups >= 1, "L1BallSolver::compute: groups must be >= 1, got ", groups);
+  require(gram.rows() % groups == 0, "L1BallSolver::compute: size ", gram.rows(), " is not divisible by groups=",
+          groups);
+  factored_ = false;
+  dictT_.resize(0, 0);
+  window_.resize(0, 0);
+  gram_ = gram;
+  K_ = int(gram.rows());
+  groups_ = groups;
+  blockSize_ = K_ / groups;
+  nu_ = atoms_ = 0;
+  inputFinite_ = gram_.allFinite();
+  dictFinite_ = true;
+  allocate();
+  ready_ = windowSet_ = true;
+  return *this;
+}
+
+L1BallSolver& L1BallSolver::setDictionary(const Eigen::Ref<const Eigen::MatrixXd>& dict, int groups) {
+  require(dict.rows() >= 1 && dict.cols() >= 1, "L1BallSolver::setDictionary: dictionary must be non-empty, got ",
+          dict.rows(), "x", dict.cols());
+  require(groups >= 1, "L1BallSolver::setDictionary: groups must be >= 1, got ", groups);
+  factored_ = true;
+  gram_.resize(0, 0);
+  dictT_ = dict.transpose();
+  atoms_ = int(dict.rows());
+  nu_ = int(dict.cols());
+  groups_ = groups;
+  K_ = groups * atoms_;
+  blockSize_ = atoms_;
+  window_.setZero(groups * nu_, groups * nu_);
+  dictFinite_ = dictT_.allFinite();
+  inputFinite_ = false;
+  allocate();
+  ready_ = true;
+  windowSet_ = false;
+  return *this;
+}
+
+L1BallSolver& L1BallSolver::computeWindow(const Eigen::Ref<const Eigen::MatrixXd>& windowGram) {
+  require(ready_ && factored_, "L1BallSolver::computeWindow: call setDictionary() first");
+  require(windowGram.rows() == groups_ * nu_ && windowGram.cols() == groups_ * nu_,
+          "L1BallSolver::computeWindow: window Gram must be ", groups_ * nu_, "x", groups_ * nu_, " (groups*nu), got ",
+          windowGram.rows(), "x", windowGram.cols());
+  window_ = windowGram;
+  windowSet_ = true;
+  inputFinite_ = dictFinite_ && window_.allFinite();
+  for (int s = 0; s < cacheCols_; ++s) {
+    if (slotAtom_[s] >= 0) slotOf_[slotAtom_[s]] = -1;
+    slotAtom_[s] = -1;
+    slotStamp_[s] = 0;
+  }
+  columnsFormed_ = 0;
+  return *this;
+}
+
+Eigen::MatrixXd L1BallSolver::factoredGram(const Eigen::Ref<const Eigen::MatrixXd>& dict,
+                                           const Eigen::Ref<const Eigen::MatrixXd>& windowGram, int groups) {
+  require(groups >= 1, "L1BallSolver::factoredGram: groups must be >= 1, got ", groups);
+  require(windowGram.rows() == groups * dict.cols() && windowGram.cols() == groups * dict.cols(),
+          "L1BallSolver::factoredGram: window Gram must be ", groups * dict.cols(), " square, got ", windowGram.rows(),
+          "x", windowGram.cols());
+  const Eigen::MatrixXd dictT = dict.transpose();
+  const Eigen::MatrixXd window = windowGram;
+  const Eigen::Index K = groups * dict.rows();
+  Eigen::MatrixXd Q(K, K);
+  Eigen::VectorXd w(groups * dict.cols());
+  for (Eigen::Index k = 0; k < K; ++k) factoredColumn(dictT, window, groups, int(k), Q.data() + k * K, w);
+  return Q;
+}
+
+L1BallSolver& L1BallSolver::setMaxSupport(int n) {
+  require(n >= 0, "L1BallSolver::setMaxSupport: must be >= 0, got ", n);
+  maxSupport_ = n;
+  if (ready_) {
+    const bool window = windowSet_;
+    allocate();
+    windowSet_ = window;
+  }
+  return *this;
+}
+
+L1BallSolver& L1BallSolver::setCacheColumns(int n) {
+  require(n >= 0, "L1BallSolver::setCacheColumns: must be >= 0, got ", n);
+  cacheColumnsOpt_ = n;
+  if (ready_) {
+    const bool window = windowSet_;
+    allocate();
+    windowSet_ = window;
+  }
+  return *this;
+}
+
+L1BallSolver& L1BallSolver::setPricingCandidates(int n) {
+  require(n >= 0, "L1BallSolver::setPricingCandidates: must be >= 0, got ", n);
+  pricing_ = n;
+  if (ready_) {
+    const bool window = windowSet_;
+    allocate();
+    windowSet_ = window;
+  }
+  return *this;
+}
+
+void L1BallSolver::requireReady(const char* where) const {
+  require(ready_, where, ": call compute() or setDictionary() first");
+  require(windowSet_, where, ": call computeWindow() after setDictionary()");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Columns of Q, gradients
+
+void L1BallSolver::formColumn(int k, double* out) { factoredColumn(dictT_, window_, groups_, k, out, wcol_); }
+
+const double* L1BallSolver::column(int k) {
+  if (!factored_) return gram_.data() + std::size_t(k) * K_;
+  int s = slotOf_[k];
+  if (s < 0) {
+    // Least recently used slot whose atom is not free (free atoms' columns stay: the
+    // factor, the gradients and the refactorisations read them). One always exists:
+    // cacheCols ≥ maxSupport + 8, or cacheCols = K.
+    long oldest = LONG_MAX;
+    for (int t = 0; t < cacheCols_; ++t) {
+      const int a = slotAtom_[t];
+      if (a < 0) {
+        s = t;
+        break;
+      }
+      if (pos_[a] < 0 && slotStamp_[t] < oldest) oldest = slotStamp_[t], s = t;
+    }
+    if (slotAtom_[s] >= 0) slotOf_[slotAtom_[s]] = -1;
+    slotAtom_[s] = k;
+    slotOf_[k] = s;
+    formColumn(k, cache_.data() + std::size_t(s) * K_);
+    ++columnsFormed_;
+  }
+  slotStamp_[s] = ++clock_;
+  return cache_.data() + std::size_t(s) * K_;
+}
+
+void L1BallSolver::freeGradient(const Eigen::Ref<const Eigen::VectorXd>& x) {
+  for (int i = 0; i < n_; ++i) gF_[i] = -qw_[idx_[i]];
+  for (int j = 0; j < n_; ++j) {
+    const double* col = column(idx_[j]);
+    const double a = x[idx_[j]];
+    for (int i = 0; i < n_; ++i) gF_[i] += col[idx_[i]] * a;
+  }
+}
+
+void L1BallSolver::fullGradient(const Eigen::Ref<const Eigen::VectorXd>& x) {
+  // Only the free variables can be non-zero: O(K·|F|).
+  g_ = -qw_;
+  for (int j = 0; j < n_; ++j) {
+    const double a = x[idx_[j]];
+    if (a != 0.0) g_.noalias() += a * Eigen::Map<const Eigen::VectorXd>(column(idx_[j]), K_);
+  }
+}
+
+void L1BallSolver::applyQ(const Eigen::VectorXd& v, Eigen::VectorXd& out) {
+  if (!factored_) {
+    out.setZero();
+    for (int k = 0; k < K_; ++k)
+      if (v[k] != 0.0) out.noalias() += v[k] * gram_.col(k);
+    return;
+  }
+  // Q v = (I ⊗ D) G (I ⊗ D)ᵀ v, without forming Q: O(nnz·ν + (Gν)² + K ν).
+  u_.setZero();
+  for (int c = 0; c < groups_; ++c)
+    for (int a = 0; a < atoms_; ++a) {
+      const double x = v[c * atoms_ + a];
+      if (x != 0.0) u_.segment(Eigen::Index(c) * nu_, nu_).noalias() += x * dictT_.col(a);
+    }
+  v_.noalias() = window_ * u_;
+  for (int c = 0; c < groups_; ++c)
+    out.segment(Eigen::Index(c) * atoms_, atoms_).noalias() = dictT_.transpose() * v_.segment(Eigen::Index(c) * nu_, nu_);
+}
+
+void L1BallSolver::denseGradient(const Eigen::Ref<const Eigen::VectorXd>& x) {
+  fy_ = x;
+  applyQ(fy_, g_);
+  g_ -= qw_;
+}
+
+double L1BallSolver::scaleOf(const Eigen::Ref<const Eigen::VectorXd>& x) {
+  double maxDiag = 0, maxX = 0;
+  for (int i = 0; i < n_; ++i) {
+    maxDiag = std::max(maxDiag, std::abs(column(idx_[i])[idx_[i]]));
+    maxX = std::max(maxX, std::abs(x[idx_[i]]));
+  }
+  // The scale never shrinks within a solve: with q = 0 a shrinking x would otherwise keep
+  // its own gradient "relatively" large all the way down to denormals.
+  scaleSeen_ = std::max({scaleSeen_, qnorm_, maxDiag * maxX, kTiny});
+  return scaleSeen_;
+}
+
+// ---------------------------------------------------------------------------------------------
+// The factor of H = Q_FF + ρ E Eᵀ
+
+bool L1BallSolver::appendFree(int k) {
+  const double* col = column(k);
+  const int c = groupOf(k);
+  const double extra = capActive_[c] ? rho_ : 0.0;
+  for (int i = 0; i < n_; ++i) h_[i] = col[idx_[i]] + (groupOf(idx_[i]) == c ? extra : 0.0);
+  if (!detail::cholAppendRow(chol_.data(), n_, cap_, h_.data(), col[k] + extra, kDependent)) return false;
+  idx_[n_] = k;
+  pos_[k] = n_;
+  ++n_;
+  return true;
+}
+
+void L1BallSolver::removeFree(int p) {
+  detail::cholDeleteVariable(chol_.data(), n_, cap_, p);
+  pos_[idx_[p]] = -1;
+  for (int i = p; i < n_ - 1; ++i) {
+    idx_[i] = idx_[i + 1];
+    pos_[idx_[i]] = i;
+  }
+  --n_;
+}
+
+bool L1BallSolver::refactor() {
+  // Row i of the lower triangle from column idx_i, as appendFree builds it.
+  double* L = chol_.data();
+  for (int i = 0; i < n_; ++i) {
+    const double* col = column(idx_[i]);
+    const int ci = groupOf(idx_[i]);
+    const double extra = capActive_[ci] ? rho_ : 0.0;
+    for (int j = 0; j <= i; ++j)
+      L[std::size_t(j) * cap_ + i] = col[idx_[j]] + (groupOf(idx_[j]) == ci ? extra : 0.0);
+  }
+  return dense::choleskyInPlace(L, n_, cap_);
+}
+
+void L1BallSolver::setRho() {
+  // ρ of the order of Q's diagonal keeps H and the Schur complement both well scaled.
+  double r = 0;
+  for (int i = 0; i < n_; ++i) r = std::max(r, column(idx_[i])[idx_[i]]);
+  rho_ = (r > 0 && std::isfinite(r)) ? r : 1.0;
+}
+
+void L1BallSolver::resetFreeSet() {
+  for (int i = 0; i < n_; ++i) pos_[idx_[i]] = -1;
+  n_ = 0;
+  std::fill(capActive_.begin(), capActive_.end(), 0);
+}
+
+bool L1BallSolver::newtonStep(const Eigen::Ref<const Eigen::VectorXd>& x) {
+  // Subproblem on (F, A) as a step d from x: Q_FF d + E θ = −g_F, Eᵀ d = μ_A − Eᵀ x_F. With
+  // H = Q_FF + ρ E Eᵀ: H d = −g_F + ρ E r − E θ (r = μ_A − Eᵀx_F), and θ from the Schur
+  // complement (Eᵀ H⁻¹ E) θ = Eᵀ H⁻¹ (−g_F + ρ E r) − r.
+  const int n = n_;
+  double* L = chol_.data();
+  sums_.setZero();
+  for (int i = 0; i < n; ++i) sums_[groupOf(idx_[i])] += x[idx_[i]];
+  int m = 0;
+  for (int c = 0; c < groups_; ++c)
+    if (capActive_[c]) activeCaps_[m++] = c;
+  for (int i = 0; i < n; ++i) {
+    const int c = groupOf(idx_[i]);
+    d_[i] = -gF_[i] + (capActive_[c] ? rho_ * (mu_[c] - sums_[c]) : 0.0);
+  }
+  dense::choleskySolveInPlace(L, n, cap_, d_.data());
+  thetaStep_.setZero();
+  if (m > 0) {
+    for (int a = 0; a < m; ++a) {
+      double* za = z_.data() + std::size_t(a) * cap_;
+      for (int i = 0; i < n; ++i) za[i] = groupOf(idx_[i]) == activeCaps_[a] ? 1.0 : 0.0;
+      dense::choleskySolveInPlace(L, n, cap_, za);
+    }
+    for (int a = 0; a < m; ++a) {
+      const int ca = activeCaps_[a];
+      double rhs = -(mu_[ca] - sums_[ca]);
+      for (int i = 0; i < n; ++i)
+        if (groupOf(idx_[i]) == ca) rhs += d_[i];
+      sRhs_[a] = rhs;
+      for (int b = 0; b < m; ++b) {
+        const double* zb = z_.data() + std::size_t(b) * cap_;
+        double s = 0;
+        for (int i = 0; i < n; ++i)
+          if (groupOf(idx_[i]) == ca) s += zb[i];
+        schur_(a, b) = s;
+      }
+    }
+    if (!dense::choleskyInPlace(schur_.data(), m, groups_)) return false;
+    dense::choleskySolveInPlace(schur_.data(), m, groups_, sRhs_.data());
+    for (int a = 0; a < m; ++a) {
+      const double th = sRhs_[a];
+      thetaStep_[activeCaps_[a]] = th;
+      const double* za = z_.data() + std::size_t(a) * cap_;
+      for (int i = 0; i < n; ++i) d_[i] -= th * za[i];
+    }
+  }
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(d_[i])) return false;
+  return true;
+}
+
+// ---------------------------------------------------------------------------------------------
+// The active-set method
+
+bool L1BallSolver::warmStart(Eigen::Ref<Eigen::VectorXd> x) {
+  for (int k = 0; k < K_; ++k)
+    if (!(x[k] > 0)) x[k] = 0;
+  int nnz = 0;
+  for (int c = 0; c < groups_; ++c) {
+    auto blk = x.segment(Eigen::Index(c) * blockSize_, blockSize_);
+    if (!(mu_[c] > 0)) {
+      blk.setZero();
+      continue;
+    }
+    const double s = blk.sum();
+    if (s > mu_[c]) blk *= mu_[c] / s;  // into the cap, keeping the support
+    for (int i = 0; i < blockSize_; ++i) nnz += blk[i] > 0;
+  }
+  if (nnz > cap_) return false;
+  for (int k = 0; k < K_; ++k)
+    if (x[k] > 0 && !appendFree(k)) x[k] = 0;  // dependent on the earlier ones: drop it
+  sums_.setZero();
+  for (int i = 0; i < n_; ++i) sums_[groupOf(idx_[i])] += x[idx_[i]];
+  bool anyCap = false;
+  for (int c = 0; c < groups_; ++c)
+    if (std::isfinite(mu_[c]) && mu_[c] > 0 && sums_[c] >= mu_[c] * (1 - kBinding)) capActive_[c] = 1, anyCap = true;
+  if (anyCap) {
+    setRho();
+    if (!refactor()) return false;
+  }
+  scaleOf(x);  // the start point's magnitude sets the scale's floor
+  return true;
+}
+
+SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
+  const int maxIt = maxIterations_ > 0 ? maxIterations_ : 4 * cap_ + 32;
+  bool atOptimum = !warm;  // from zero, the empty subproblem is solved with θ = 0
+  int entered = -1, refinements = 0;
+  theta_.setZero();
+  for (;;) {
+    if (!atOptimum) {
+      if (iterations_ >= maxIt) return SolverInfo::NoConvergence;
+      ++iterations_;
+      freeGradient(x);
+      if (!newtonStep(x)) return SolverInfo::NumericalIssue;
+      if (entered >= 0) {
+        if (!(d_[n_ - 1] > 0)) {
+          // Rounding made the joining variable unable to grow: back to the previous
+          // subproblem (the factor's leading block is unchanged) and skip it.
+          pos_[entered] = -1;
+          --n_;
+          excluded_[entered] = 1;
+          ++excludedCount_;
+          entered = -1;
+          atOptimum = true;
+          continue;
+        }
+        entered = -1;
+      }
+      // Ratio test: the longest step in [0, 1] along d that keeps x ≥ 0 and the slack caps.
+      // A variable that reaches zero within rounding of the full step counts as blocking.
+      constexpr double kSnap = 1e-14;
+      double t = 1 + kSnap;
+      int blockVar = -1, blockCap = -1;
+      dsums_.setZero();
+      for (int i = 0; i < n_; ++i) {
+        dsums_[groupOf(idx_[i])] += d_[i];
+        if (d_[i] < 0) {
+          const double ti = x[idx_[i]] / -d_[i];
+          if (ti < t) t = ti, blockVar = i;
+        }
+      }
+      for (int c = 0; c < groups_; ++c)
+        if (!capActive_[c] && std::isfinite(mu_[c]) && dsums_[c] > 0) {
+          const double tc = std::max(0.0, mu_[c] - sums_[c]) / dsums_[c];
+          if (tc < t) t = tc, blockCap = c, blockVar = -1;
+        }
+      t = std::min(t, 1.0);
+      bool snapped = false;
+      for (int i = 0; i < n_; ++i) {
+        const double old = x[idx_[i]], now = old + t * d_[i];
+        // Landing on zero up to rounding puts the variable on its bound (exact zeros, and no
+        // chasing of 1e-17 remnants through further steps).
+        if (i == blockVar || now <= kSnap * old) {
+          x[idx_[i]] = 0;
+          snapped = true;
+        } else {
+          x[idx_[i]] = now;
+        }
+      }
+      if (blockVar < 0 && blockCap < 0 && !snapped) {
+        theta_ = thetaStep_;
+        atOptimum = true;
+        continue;
+      }
+      if (t > 0 && excludedCount_ > 0) {
+        // The free set changed: a variable skipped earlier may be useful again.
+        std::fill(excluded_.begin(), excluded_.end(), 0);
+        excludedCount_ = 0;
+      }
+      if (snapped) {
+        for (int i = n_ - 1; i >= 0; --i)
+          if (!(x[idx_[i]] > 0)) {
+            x[idx_[i]] = 0;
+            removeFree(i);
+          }
+        // A cap whose block lost every free variable cannot bind (only μ = 0 could, and
+        // such blocks are never free); it has no ρ term left in H either.
+        for (int c = 0; c < groups_; ++c)
+          if (capActive_[c]) {
+            bool any = false;
+            for (int i = 0; i < n_ && !any; ++i) any = groupOf(idx_[i]) == c;
+            if (!any) capActive_[c] = 0;
+          }
+      }
+      bool capHasFree = false;
+      for (int i = 0; i < n_ && blockCap >= 0 && !capHasFree; ++i) capHasFree = groupOf(idx_[i]) == blockCap;
+      if (capHasFree) {
+        capActive_[blockCap] = 1;
+        if (rho_ == 0) setRho();
+        if (!refactor()) return SolverInfo::NumericalIssue;
+      }
+      continue;
+    }
+
+    // At the subproblem's optimum with multipliers θ.
+    const double gtol = 0.5 * tol_ * scaleOf(x);
+    int drop = -1;
+    double worst = -gtol;
+    for (int c = 0; c < groups_; ++c)
+      if (capActive_[c] && theta_[c] < worst) worst = theta_[c], drop = c;
+    if (drop >= 0) {
+      capActive_[drop] = 0;  // the cap pulls the wrong way: let the block's sum fall
+      if (!refactor()) return SolverInfo::NumericalIssue;
+      atOptimum = false;
+      continue;
+    }
+    // Pricing. Partial first: the candidates kept by the last full pricing, their gradients
+    // from the free columns, O(|C|·|F|). A full pricing, O(K·|F|), only when none of them
+    // may join, and always before optimality is declared. Any variable with a negative
+    // reduced gradient is a valid choice; the short list only saves the K-long passes.
+    int best = -1;
+    double bestR = -gtol;
+    for (int j = 0; j < n_; ++j) colPtr_[j] = column(idx_[j]);
+    for (int i = 0; i < nCand_; ++i) {
+      const int k = cand_[i];
+      if (pos_[k] >= 0 || excluded_[k]) continue;
+      double gk = -qw_[k];
+      for (int j = 0; j < n_; ++j) gk += x[idx_[j]] * colPtr_[j][k];
+      const int c = groupOf(k);
+      const double r = gk + (capActive_[c] ? theta_[c] : 0.0);
+      if (r < bestR) bestR = r, best = k;
+    }
+    // The list is used up when its best is much weaker than the last full pricing's best.
+    if (best >= 0 && bestR > refreshRatio_ * lastFullBest_) best = -1, bestR = -gtol;
+    const bool fullPricing = best < 0;
+    if (fullPricing) {
+      ++fullPricings_;
+      fullGradient(x);
+      // One pass keeps the `pricing_` most negative in a bounded max-heap: once it is full,
+      // only entries below its top get in, so the pass is a comparison per variable.
+      const auto weaker = [](const std::pair<double, int>& a, const std::pair<double, int>& b) {
+        return a.first < b.first;
+      };
+      const auto heap = candBuf_.begin();
+      int m = 0;
+      double thr = -gtol;
+      for (int c = 0; c < groups_; ++c) {
+        if (!(mu_[c] > 0)) continue;
+        const double th = capActive_[c] ? theta_[c] : 0.0;
+        const int k0 = c * blockSize_, k1 = k0 + blockSize_;
+        for (int k = k0; k < k1; ++k) {
+          const double r = g_[k] + th;
+          if (!(r < thr) || pos_[k] >= 0 || excluded_[k]) continue;
+          if (r < bestR) bestR = r, best = k;
+          if (pricing_ == 0) {
+            thr = r;
+          } else if (m < pricing_) {
+            candBuf_[m++] = {r, k};
+            std::push_heap(heap, heap + m, weaker);
+            if (m == pricing_) thr = candBuf_[0].first;
+          } else {
+            std::pop_heap(heap, heap + m, weaker);
+            candBuf_[m - 1] = {r, k};
+            std::push_heap(heap, heap + m, weaker);
+            thr = candBuf_[0].first;
+          }
+        }
+      }
+      lastFullBest_ = bestR;
+      for (int i = 0; i < m; ++i) cand_[i] = candBuf_[i].second;
+      nCand_ = m;
+    }
+    if (best >= 0) {
+      if (n_ >= cap_) return SolverInfo::NoConvergence;  // support past setMaxSupport
+      if (!appendFree(best)) {
+        excluded_[best] = 1;
+        ++excludedCount_;
+        continue;
+      }
+      entered = best;
+      atOptimum = false;
+      continue;
+    }
+    // No variable may join. Check the free part with the fresh gradient; one or two more
+    // Newton steps (iterative refinement) mop up rounding left by the updates.
+    double viol = 0;
+    for (int i = 0; i < n_; ++i) {
+      const int c = groupOf(idx_[i]);
+      viol = std::max(viol, std::abs(g_[idx_[i]] + (capActive_[c] ? theta_[c] : 0.0)));
+    }
+    if (viol <= gtol || refinements >= 2) return SolverInfo::Success;
+    ++refinements;
+    atOptimum = false;
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fallback: FISTA with backtracking and adaptive restart
+
+void L1BallSolver::project(const Eigen::VectorXd& v, Eigen::VectorXd& out) {
+  for (int c = 0; c < groups_; ++c) {
+    const std::size_t off = std::size_t(c) * blockSize_;
+    detail::projectCappedSimplex(v.data() + off, blockSize_, mu_[c], out.data() + off, sortBuf_.data());
+  }
+}
+
+SolverInfo L1BallSolver::fista(Eigen::Ref<Eigen::VectorXd> x) {
+  auto f = [this](const Eigen::VectorXd& v, const Eigen::VectorXd& Qv) { return 0.5 * v.dot(Qv) - qw_.dot(v); };
+  fy_ = x;
+  project(fy_, fx_);
+  // λ_max(Q) by a few power iterations (an underestimate: backtracking corrects it).
+  fz_.setConstant(1.0 / std::sqrt(double(K_)));
+  double lip = 0;
+  for (int it = 0; it < 20; ++it) {
+    applyQ(fz_, fQz_);
+    const double nrm = fQz_.norm();
+    if (!(nrm > 0) || !std::isfinite(nrm)) break;
+    lip = nrm;
+    fz_ = fQz_ / nrm;
+  }
+  if (!(lip > 0)) lip = 1;
+  applyQ(fx_, fQx_);
+  double fxv = f(fx_, fQx_), best = fxv;
+  x = fx_;
+  fy_ = fx_;
+  fQy_ = fQx_;
+  double t = 1;
+  const double radiusScale = [this] {
+    double r = 0;
+    for (int c = 0; c < groups_; ++c) r += std::isfinite(mu_[c]) ? mu_[c] : 0.0;
+    return r;
+  }();
+  for (int it = 0; it < fallbackIterations_; ++it) {
+    ++fistaIterations_;
+    fgrad_ = fQy_ - qw_;
+    const double fyv = f(fy_, fQy_);
+    for (int bt = 0; bt < 60; ++bt) {
+      fz_ = fy_ - fgrad_ / lip;
+      project(fz_, fz_);
+      applyQ(fz_, fQz_);
+      const double model = fyv + fgrad_.dot(fz_ - fy_) + 0.5 * lip * (fz_ - fy_).squaredNorm();
+      if (f(fz_, fQz_) <= model + 1e-14 * std::abs(fyv)) break;
+      lip *= 2;
+    }
+    if ((fy_ - fz_).dot(fz_ - fx_) > 0) t = 1;  // momentum points uphill: restart
+    const double tn = 0.5 * (1 + std::sqrt(1 + 4 * t * t));
+    const double beta = (t - 1) / tn;
+    fy_ = fz_ + beta * (fz_ - fx_);
+    fQy_ = fQz_ + beta * (fQz_ - fQx_);
+    fx_ = fz_;
+    fQx_ = fQz_;
+    t = tn;
+    fxv = f(fx_, fQx_);
+    if (fxv < best) best = fxv, x = fx_;
+    if (it % 25 == 24) {
+      // Frank–Wolfe gap at x_k (see the header), relative to scale·Σμ.
+      double gap = 0, qn = std::max(qnorm_, kTiny);
+      for (int c = 0; c < groups_; ++c) {
+        const Eigen::Index off = Eigen::Index(c) * blockSize_;
+        double mneg = 0, dot = 0, sum = 0;
+        for (Eigen::Index k = off; k < off + blockSize_; ++k) {
+          const double gk = fQx_[k] - qw_[k];
+          mneg = std::max(mneg, -gk);
+          dot += gk * fx_[k];
+          sum += fx_[k];
+        }
+        gap += dot + (std::isfinite(mu_[c]) ? mu_[c] : sum) * mneg;
+      }
+      if (gap <= 0.1 * tol_ * qn * std::max(radiusScale, fx_.sum())) break;
+    }
+  }
+  return SolverInfo::Success;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Certificate of the final point
+
+void L1BallSolver::certify(Eigen::Ref<Eigen::VectorXd> x, bool fromFreeSet, bool gradientFresh) {
+  // Feasibility to the last bit: clip, and pull each block inside its cap (rounding only: the
+  // iterates keep the caps).
+  bool changed = false;
+  if (!fromFreeSet)
+    for (int k = 0; k < K_; ++k)
+      if (!(x[k] > 0)) x[k] = 0;
+  for (int c = 0; c < groups_; ++c) {
+    if (!std::isfinite(mu_[c])) continue;
+    auto blk = x.segment(Eigen::Index(c) * blockSize_, blockSize_);
+    const double s = blk.sum();
+    if (s > mu_[c]) blk *= mu_[c] / s, changed = true;
+  }
+  // The support: F after the active-set method (its variables are positive, the rest zero),
+  // every positive entry after the fallback.
+  int m = 0;
+  if (fromFreeSet) {
+    for (int i = 0; i < n_; ++i)
+      if (x[idx_[i]] > 0) cand2_[m++] = idx_[i];
+  } else {
+    for (int k = 0; k < K_; ++k)
+      if (x[k] > 0) cand2_[m++] = k;
+  }
+  double maxDiag = 0;
+  if (fromFreeSet) {
+    if (changed || !gradientFresh) fullGradient(x);
+    for (int i = 0; i < m; ++i) maxDiag = std::max(maxDiag, std::abs(column(cand2_[i])[cand2_[i]]));
+  } else {
+    denseGradient(x);
+    for (int i = 0; i < m; ++i) {
+      const int k = cand2_[i];
+      double qkk;
+      if (!factored_) {
+        qkk = gram_(k, k);
+      } else {
+        const int c = groupOf(k), a = k % atoms_;
+        const auto dk = dictT_.col(a);
+        qkk = dk.dot(window_.block(Eigen::Index(c) * nu_, Eigen::Index(c) * nu_, nu_, nu_) * dk);
+      }
+      maxDiag = std::max(maxDiag, std::abs(qkk));
+    }
+  }
+  double maxX = 0;
+  for (int i = 0; i < m; ++i) maxX = std::max(maxX, x[cand2_[i]]);
+  const double scale = std::max({scaleSeen_, qnorm_, maxDiag * maxX, kTiny});
+  // Per block: sum, gᵀx and the range of g over the support; max(−g) over the whole block.
+  sums_.setZero();
+  dsums_.setZero();  // gᵀx per block
+  for (int c = 0; c < groups_; ++c) gmin_[c] = kInf, gmax_[c] = -kInf;
+  for (int i = 0; i < m; ++i) {
+    const int k = cand2_[i], c = groupOf(k);
+    sums_[c] += x[k];
+    dsums_[c] += g_[k] * x[k];
+    gmin_[c] = std::min(gmin_[c], g_[k]);
+    gmax_[c] = std::max(gmax_[c], g_[k]);
+  }
+  double worst = 0, gap = 0, radiusSum = 0;
+  for (int c = 0; c < groups_; ++c) {
+    const double mneg = std::max(0.0, -g_.segment(Eigen::Index(c) * blockSize_, blockSize_).minCoeff());
+    const bool any = gmin_[c] <= gmax_[c];
+    double theta = 0;
+    if (std::isfinite(mu_[c]) && sums_[c] >= mu_[c] * (1 - kBinding))
+      theta = any ? std::max(0.0, -0.5 * (gmin_[c] + gmax_[c])) : mneg;  // best multiplier of a binding cap
+    thetaOut_[c] = theta;
+    // Violation: |g_k + θ| on the support, max(0, −g_k − θ) off it; the latter's maximum over
+    // the block is max(0, max(−g) − θ), support included (there it is ≤ |g_k + θ|).
+    if (any) worst = std::max({worst, std::abs(gmin_[c] + theta), std::abs(gmax_[c] + theta)});
+    worst = std::max(worst, mneg - theta);
+    const double radius = std::isfinite(mu_[c]) ? mu_[c] : sums_[c];
+    gap += dsums_[c] + radius * mneg;
+    radiusSum += radius;
+  }
+  nnz_ = m;
+  kkt_ = worst / scale;
+  gap_ = std::max(0.0, gap);
+  relGap_ = radiusSum > 0 ? gap_ / (scale * radiusSum) : 0.0;
+  double xq = 0, xg = 0;
+  for (int i = 0; i < m; ++i) xq += qw_[cand2_[i]] * x[cand2_[i]], xg += g_[cand2_[i]] * x[cand2_[i]];
+  objective_ = 0.5 * xg - 0.5 * xq;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Entry points
+
+SolverInfo L1BallSolver::solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, double lambda, const double* mu,
+                                   Eigen::Ref<Eigen::VectorXd> x, bool warm) {
+  requireReady("L1BallSolver::solve");
+  require(q.size() == K_ && x.size() == K_, "L1BallSolver::solve: sizes do not match the problem (K=", K_,
+          ", q=", q.size(), ", alpha=", x.size(), ")");
+  for (int c = 0; c < groups_; ++c)
+    require(!(mu[c] < 0), "L1BallSolver::solve: cap mu must be >= 0 (+inf allowed), got ", mu[c], " for group ", c);
+  require(!(lambda < 0), "L1BallSolver::solvePenalized: lambda must be >= 0, got ", lambda);
+  iterations_ = fistaIterations_ = nnz_ = fullPricings_ = 0;
+  usedFallback_ = false;
+  kkt_ = gap_ = relGap_ = objective_ = 0;
+  thetaOut_.setZero();
+  rho_ = 0;
+  nCand_ = 0;
+  resetFreeSet();
+  if (excludedCount_ > 0) std::fill(excluded_.begin(), excluded_.end(), 0);
+  excludedCount_ = 0;
+  bool finite = inputFinite_ && q.allFinite() && std::isfinite(lambda);
+  for (int c = 0; c < groups_; ++c) finite = finite && !std::isnan(mu[c]);
+  if (!finite) {
+    x.setZero();
+    return info_ = SolverInfo::InvalidInput;
+  }
+  for (int c = 0; c < groups_; ++c) mu_[c] = mu[c];
+  qw_ = q;
+  if (lambda != 0) qw_.array() -= lambda;  // the penalised form is the uncapped one with q − λ1
+  qnorm_ = qw_.lpNorm<Eigen::Infinity>();
+  scaleSeen_ = 0;
+
+  bool warmOk = false;
+  if (warm && x.allFinite()) {
+    warmOk = warmStart(x);
+    if (!warmOk) resetFreeSet();
+  }
+  if (!warmOk) x.setZero();
+  SolverInfo status = activeSet(x, warmOk);
+  if (status == SolverInfo::Success) {
+    certify(x, true, true);  // the last full pricing left g fresh at x
+    if (kkt_ <= tol_) return info_ = SolverInfo::Success;
+    status = SolverInfo::NumericalIssue;
+  }
+  if (fallbackIterations_ > 0) {
+    // FISTA from the active-set point (feasible), keeping the better of the two.
+    usedFallback_ = true;
+    fkeep_ = x;
+    denseGradient(x);
+    const double before = 0.5 * x.dot(g_) - 0.5 * qw_.dot(x);
+    fista(x);
+    denseGradient(x);
+    const double after = 0.5 * x.dot(g_) - 0.5 * qw_.dot(x);
+    if (!(after <= before)) x = fkeep_;
+  }
+  certify(x, false, false);
+  return info_ = kkt_ <= tol_ ? SolverInfo::Success : status;
+}
+
+SolverInfo L1BallSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& q, double mu, Eigen::Ref<Eigen::VectorXd> alpha,
+                               bool warmStart) {
+  requireReady("L1BallSolver::solve");
+  muIn_.setConstant(mu);
+  return solveImpl(q, 0.0, muIn_.data(), alpha, warmStart);
+}
+
+SolverInfo L1BallSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& mu,
+                               Eigen::Ref<Eigen::VectorXd> alpha, bool warmStart) {
+  requireReady("L1BallSolver::solve");
+  require(mu.size() == groups_, "L1BallSolver::solve: need one cap per group (", groups_, "), got ", mu.size());
+  muIn_ = mu;
+  return solveImpl(q, 0.0, muIn_.data(), alpha, warmStart);
+}
+
+SolverInfo L1BallSolver::solvePenalized(const Eigen::Ref<const Eigen::VectorXd>& q, double lambda,
+                                        Eigen::Ref<Eigen::VectorXd> alpha, bool warmStart) {
+  requireReady("L1BallSolver::solvePenalized");
+  muIn_.setConstant(kInf);
+  return solveImpl(q, lambda, muIn_.data(), alpha, warmStart);
+}
+
+double L1BallSolver::objective(const Eigen::Ref<const Eigen::VectorXd>& q,
+                               const Eigen::Ref<const Eigen::VectorXd>& alpha) const {
+  requireReady("L1BallSolver::objective");
+  require(q.size() == K_ && alpha.size() == K_, "L1BallSolver::objective: sizes do not match the problem (K=", K_,
+          ")");
+  if (!factored_) return 0.5 * alpha.dot(gram_ * alpha) - q.dot(alpha);
+  Eigen::VectorXd u(groups_ * nu_);
+  for (int c = 0; c < groups_; ++c)
+    u.segment(Eigen::Index(c) * nu_, nu_) = dictT_ * alpha.segment(Eigen::Index(c) * atoms_, atoms_);
+  return 0.5 * u.dot(window_ * u) - q.dot(alpha);
+}
+
+}  // namespace vitrail
