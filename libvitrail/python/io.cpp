@@ -1,0 +1,190 @@
+// SPDX-License-Identifier: Apache-2.0
+// Bindings of the LTM and dictionary files (OpenEXR): Ltm.save, load, load_region, inspect.
+// Paths are str or os.PathLike; the GIL is released during every read and write.
+#include "common.h"
+#include "vitrail/io/dictionary_file.h"
+#include "vitrail/io/ltm_file.h"
+
+namespace vitrail::python {
+
+namespace {
+
+std::string pathArg(const py::object& path) {
+  return py::str(py::module_::import("os").attr("fspath")(path)).cast<std::string>();
+}
+
+ExrCompression compressionArg(const std::string& name) {
+  if (name == "none") return ExrCompression::None;
+  if (name == "rle") return ExrCompression::Rle;
+  if (name == "zips") return ExrCompression::Zips;
+  if (name == "zip") return ExrCompression::Zip;
+  if (name == "piz") return ExrCompression::Piz;
+  throw py::value_error("compression must be one of 'zip', 'zips', 'piz', 'rle', 'none' (lossless only), got '" +
+                        name + "'");
+}
+
+LtmFileOptions optionsArg(const std::string& compression, int mosaicTile, int codeTile,
+                          const std::optional<std::string>& colorSpace, const std::optional<std::string>& units) {
+  LtmFileOptions o;
+  o.compression = compressionArg(compression);
+  o.mosaicTile = mosaicTile;
+  o.codeTile = codeTile;
+  o.colorSpace = colorSpace.value_or("");
+  o.units = units.value_or("");
+  return o;
+}
+
+py::dict metaDict(const Metadata& md) {
+  py::dict d;
+  for (const auto& [k, v] : md) std::visit([&](const auto& x) { d[py::str(k)] = x; }, v);
+  return d;
+}
+
+py::dict infoDict(const LtmFileInfo& info) {
+  py::dict d;
+  d["path"] = info.path;
+  d["kind"] = info.kind;
+  d["format_version"] = info.formatVersion;
+  d["library_version"] = info.libraryVersion;
+  d["file_bytes"] = info.fileBytes;
+  d["header_bytes"] = info.headerBytes;
+  if (info.geometry) {
+    const BandGeometry& g = *info.geometry;
+    d["geometry"] = py::cast(g);
+    d["camera_size"] = py::make_tuple(g.camera().width, g.camera().height);
+    d["light_size"] = py::make_tuple(g.light().width, g.light().height);
+    d["window"] = g.window();
+    d["affine"] = g.hasAffine() ? py::cast(g.mapping().m) : py::none();
+    d["channels"] = info.channels;
+    d["coupling"] = info.coupling == Coupling::Coupled ? "coupled" : "per-channel";
+    d["color_space"] = info.colorSpace;
+    d["units"] = info.units;
+  }
+  if (info.atomCount) {
+    d["atom_count"] = info.atomCount;
+    d["atom_window"] = info.atomWindow;
+  }
+  if (info.kind == "coded") {
+    d["shift"] = info.shift;
+    d["terms"] = info.terms;
+  }
+  d["metadata"] = metaDict(info.metadata);
+  d["attributes"] = metaDict(info.attributes);
+  py::list parts;
+  for (const LtmFilePart& p : info.parts) {
+    py::dict q;
+    q["name"] = p.name;
+    q["type"] = p.type;
+    q["size"] = py::make_tuple(p.size.width, p.size.height);
+    q["tile"] = py::make_tuple(p.tile.width, p.tile.height);
+    q["compression"] = p.compression;
+    q["channels"] = p.channels;
+    q["chunks"] = p.chunks;
+    q["bytes"] = p.bytes;
+    parts.append(q);
+  }
+  d["parts"] = parts;
+  return d;
+}
+
+void saveImpl(const Ltm& t, const py::object& path, const std::string& compression, int mosaicTile, int codeTile,
+              const std::optional<std::string>& colorSpace, const std::optional<std::string>& units) {
+  const std::string p = pathArg(path);
+  const LtmFileOptions o = optionsArg(compression, mosaicTile, codeTile, colorSpace, units);
+  py::gil_scoped_release release;
+  saveLtm(t, p, o);
+}
+
+constexpr const char* kSaveDoc = R"doc(
+Writes this LTM (banded or coded) to an OpenEXR file, atomically: a failed save leaves no file
+and leaves a previous file under the name intact.
+
+compression is lossless: 'zip' (default), 'zips', 'piz', 'rle' or 'none'. mosaic_tile is the
+tile edge of the band / dictionary mosaics in pixels (rounded up to whole windows), code_tile
+that of the deep codes part in camera pixels. color_space (an OCIO name) and units default to
+the metadata entries 'color_space' / 'units', else 'Linear Rec.709' / 'relative transmittance'.)doc";
+
+}  // namespace
+
+void bindIo(py::module_& m) {
+  // Re-open the Ltm class bound by bindModel to add the file methods (bindModel runs first).
+  auto ltm = py::reinterpret_borrow<py::class_<Ltm>>(m.attr("Ltm"));
+  ltm.def("save", &saveImpl, py::arg("path"), py::kw_only(), py::arg("compression") = "zip",
+          py::arg("mosaic_tile") = 64, py::arg("code_tile") = 64, py::arg("color_space") = py::none(),
+          py::arg("units") = py::none(), kSaveDoc);
+  m.def("save_ltm", &saveImpl, py::arg("ltm"), py::arg("path"), py::kw_only(), py::arg("compression") = "zip",
+        py::arg("mosaic_tile") = 64, py::arg("code_tile") = 64, py::arg("color_space") = py::none(),
+        py::arg("units") = py::none(), kSaveDoc);
+
+  m.def("load_ltm", [](const py::object& path) {
+        const std::string p = pathArg(path);
+        py::gil_scoped_release release;
+        return loadLtm(p);
+      },
+      py::arg("path"), "Reads an LTM file (banded or coded, as saved).");
+  m.def("load", [](const py::object& path) -> py::object {
+        const std::string p = pathArg(path);
+        std::string kind;
+        {
+          py::gil_scoped_release release;
+          kind = inspectLtm(p).kind;
+        }
+        if (kind == "dictionary") {
+          Dictionary d;
+          {
+            py::gil_scoped_release release;
+            d = loadDictionaryExr(p);
+          }
+          return py::cast(std::move(d));
+        }
+        Ltm t;
+        {
+          py::gil_scoped_release release;
+          t = loadLtm(p);
+        }
+        return py::cast(std::move(t));
+      },
+      py::arg("path"),
+      "Reads a VITRAIL OpenEXR file: an Ltm (banded or coded) or, for a dictionary file, a Dictionary.\n"
+      "Raises OSError (vitrail.IoError) if it cannot be read, vitrail.FormatError if it is not a valid file.");
+  m.def("load_region", [](const py::object& path, int x0, int y0, int width, int height) {
+        const std::string p = pathArg(path);
+        py::gil_scoped_release release;
+        return loadLtmRegion(p, x0, y0, width, height);
+      },
+      py::arg("path"), py::arg("x0"), py::arg("y0"), py::arg("width"), py::arg("height"),
+      "Reads camera pixels [x0, x0+width) x [y0, y0+height) of an LTM file, touching only the tiles that\n"
+      "cover them. The result maps the crop to the same light plane (an affine geometry with the same\n"
+      "anchors), so it relights exactly as the same pixels of the whole LTM. Raises IndexError if the\n"
+      "region leaves the camera.");
+  m.def("inspect", [](const py::object& path) {
+        const std::string p = pathArg(path);
+        LtmFileInfo info;
+        {
+          py::gil_scoped_release release;
+          info = inspectLtm(p);
+        }
+        return infoDict(info);
+      },
+      py::arg("path"),
+      "Reads only the headers of an LTM or dictionary file: a dict with kind, sizes, geometry, channels,\n"
+      "coupling, atoms, colour space, units, metadata, every vitrail: attribute and the parts (name, type,\n"
+      "size, tile, compression, channels, chunks, bytes).");
+  m.def("save_dictionary_exr", [](const Dictionary& d, const py::object& path, const std::string& compression) {
+        const std::string p = pathArg(path);
+        LtmFileOptions o;
+        o.compression = compressionArg(compression);
+        py::gil_scoped_release release;
+        saveDictionaryExr(d, p, o);
+      },
+      py::arg("dictionary"), py::arg("path"), py::kw_only(), py::arg("compression") = "zip",
+      "Writes a dictionary as an OpenEXR file (one 'dictionary' part: the atoms as a mosaic), atomically.");
+  m.def("load_dictionary_exr", [](const py::object& path) {
+        const std::string p = pathArg(path);
+        py::gil_scoped_release release;
+        return loadDictionaryExr(p);
+      },
+      py::arg("path"), "Reads a dictionary file, or the dictionary part of a coded LTM file.");
+}
+
+}  // namespace vitrail::python
