@@ -10,5 +10,22 @@ target_include_directories(vitrail PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
 # vitrail_options (warnings, -march, sanitizers) travel to everything linking the library.
 target_link_libraries(vitrail PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX vitrail_options)
+# LTM and dictionary files are OpenEXR (src/io). PRIVATE: no OpenEXR header reaches the public
+# headers, because the Blender add-on loads us beside bpy's own OpenEXR 3.3.
+find_package(OpenEXR 3 CONFIG REQUIRED)
+target_link_libraries(vitrail PRIVATE OpenEXR::OpenEXR)
+# Colour management (color/): OCIO is PRIVATE, kept out of the public headers (pimpl), because
+# the Blender add-on loads us next to bpy's own OCIO. Debian 12's OCIO CMake package is unusable
+# (installed flat in /usr/share/cmake, its target then points at /include): where the CMake
+# package is not found, pkg-config is asked. VITRAIL_OCIO_CONFIG_DIR is where
+# ColorConfig::builtin() finds vitrail.ocio in a developer build (after the installed copies).
+find_package(OpenColorIO 2.1 CONFIG QUIET)
+if(NOT TARGET OpenColorIO::OpenColorIO)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(OCIO_PC REQUIRED IMPORTED_TARGET GLOBAL OpenColorIO>=2.1)
+  add_library(OpenColorIO::OpenColorIO ALIAS PkgConfig::OCIO_PC)
+endif()
+target_link_libraries(vitrail PRIVATE OpenColorIO::OpenColorIO)
+target_compile_definitions(vitrail PRIVATE VITRAIL_OCIO_CONFIG_DIR="${PROJECT_SOURCE_DIR}/ocio_configs")
 
 configure_file(${CMAKE_CURRENT_SOURCE_DIR}/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/vitrail/version.h @ONLY)

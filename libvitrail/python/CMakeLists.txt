@@ -10,6 +10,8 @@ target_compile_definitions(_vitrail PRIVATE VITRAIL_PYTHON_VERSION="${PROJECT_VE
 if(SKBUILD)
   # pip install . : the extension goes into the wheel's vitrail/ package.
   install(TARGETS _vitrail LIBRARY DESTINATION vitrail)
+  # The colour config travels with the module (ColorConfig::builtin() looks beside _vitrail).
+  install(FILES ${PROJECT_SOURCE_DIR}/ocio_configs/vitrail.ocio DESTINATION vitrail/ocio_configs)
 else()
   # Developer build: lay out an importable package in the build tree (build/python/vitrail),
   # the pure-Python files linked from the source tree so edits need no rebuild.

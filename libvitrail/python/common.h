@@ -121,5 +121,6 @@ void bindMetrics(py::module_& m);
 void bindSolvers(py::module_& m);
 void bindL1Ball(py::module_& m);
 void bindLearning(py::module_& m);
+void bindColor(py::module_& m);
 
 }  // namespace vitrail::python

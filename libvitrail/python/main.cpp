@@ -39,4 +39,5 @@ PYBIND11_MODULE(_vitrail, m) {
   python::bindSolvers(m);
   python::bindL1Ball(m);
   python::bindLearning(m);
+  python::bindColor(m);
 }

@@ -28,6 +28,20 @@ from ._vitrail import (  # noqa: F401  (re-exported API)
     relight,
     snr,
 )
+from ._vitrail import (  # noqa: F401  (dictionary learning, Algorithm 1)
+    Dictionary,
+    lasso_homotopy,
+    learn_dictionary,
+    load_dictionary,
+    save_dictionary,
+    training_set,
+)
+from ._vitrail import (  # noqa: F401  (colour management through OCIO)
+    ColorConfig,
+    ColorProcessor,
+    convert_colorspace,
+    to_display,
+)
 
 __version__ = _vitrail.__version__
 
@@ -73,7 +87,39 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
     return _warn_from(ltm)
 
 
+def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: int = 0, *,
+                   shift_mode: str = "average", coupled: bool = False, mu_scale: float = 1.0,
+                   threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, progress=None) -> Ltm:
+    """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
+
+    Parameters
+    ----------
+    Y, L : arrays (P, H_c, W_c, C) and (P, H_l, W_l, C or 1)
+    geometry : BandGeometry
+        Its window must be the dictionary's; the result's window is ``window + 2 * shift``.
+    dictionary : Dictionary
+        Non-negative unit-mass atoms (``vitrail.learn_dictionary``).
+    mu : "auto", float, array (H_c, W_c, C), or "unbounded"/None
+        The l1 radius of eq. (10). Atoms have unit mass, so it bounds each pixel's total
+        transmittance. "auto" (no knowledge of the truth): a first uncapped pass estimates
+        each pixel's transmittance, its 3x3 median times ``mu_scale`` is the cap of a second pass.
+    shift : int
+        delta of eq. (11): translated windows in [-delta, delta]^2, combined by ``shift_mode``
+        "average" (the paper's Appendix) or "joint" (one solve over all translated atoms).
+    coupled : bool
+        Eq. (12): three codes per output channel over the stacked RGB window; better
+        conditioned under natural light whose channels differ, at the cost of colour in the
+        incident light.
+    """
+    ltm = _vitrail.recover_sparse(Y, L, geometry, dictionary, mu, shift, shift_mode=shift_mode,
+                                  coupled=coupled, mu_scale=mu_scale, threads=threads,
+                                  tolerance=tolerance, warm_start=warm_start, progress=progress)
+    return _warn_from(ltm)
+
+
 __all__ = [
     "BandGeometry", "Cancelled", "Coupling", "Error", "FormatError", "IoError", "Ltm",
     "VitrailWarning", "nnls", "nnls_gram", "psnr", "recover_banded", "relight", "snr", "__version__",
 ]
+__all__ += ["ColorConfig", "ColorProcessor", "convert_colorspace", "to_display", "recover_sparse"]
+__all__ += ["Dictionary", "lasso_homotopy", "learn_dictionary", "load_dictionary", "save_dictionary", "training_set"]

@@ -1,0 +1,78 @@
+// SPDX-License-Identifier: Apache-2.0
+/// \file
+/// \brief Sparse recovery in a material dictionary: eqs. (10), (11) and (12), giving coded LTMs.
+///
+/// For every camera pixel n and output channel c, with the dictionary D (K unit-mass atoms of
+/// the window w_d × w_d):
+///  - eq. (10): \f$ \alpha_n = \arg\min \|Y[n,:] - \alpha D L_n\|_2 \f$ s.t.
+///    \f$ \|\alpha\|_1 \le \mu_n,\ \alpha \ge 0 \f$, and \f$ \tau_n = \alpha_n D \f$;
+///  - eq. (11), surface irregularities, `shift` = δ > 0: the same solve for every translated
+///    window \f$ W_n^r \f$, r ∈ [−δ, δ]², and \f$ T[n,:] = \frac{1}{R} \sum_r t_n^r \f$ (R = (2δ+1)²)
+///    — or, `ShiftMode::Joint`, one solve over all atoms at all translations at once;
+///  - eq. (12), `coupled`: under spectrally uniform natural light each output channel reads
+///    all three light channels, \f$ \tau_n = [\alpha_{n1} D\ \alpha_{n2} D\ \alpha_{n3} D] \f$ over
+///    the stacked window \f$ L_n^{rgb} \f$, each block ≥ 0 with its own l1 cap.
+///
+/// **μ, the l1 radius.** Atoms have unit mass, so \f$ \|\alpha\|_1 \f$ is the pixel's total
+/// transmittance \f$ \sum_m T[n, m] \f$ (DESIGN.md, Hints), which the data estimate. Rule
+/// `MuRule::Auto` (documented, truth-free): a first pass solves without a cap (μ = ∞, the
+/// dictionary's non-negative cone alone); the pixel's transmittance estimate is then the
+/// median of the first-pass masses over its 3×3 camera neighbourhood in the same channel
+/// (panes are piecewise constant, and the median rejects pixels the first pass over-fitted),
+/// and μ_n = `muScale` × that estimate; a second pass solves with these caps, warm-started.
+/// `MuRule::Fixed` uses `mu` everywhere, `MuRule::PerPixel` a caller's map, `MuRule::Unbounded`
+/// stops after the first pass.
+///
+/// Outcomes go to the LTM's metadata (never NaN): `solver_failures`, `max_kkt_violation`,
+/// `mean_terms`, `mu_rule`, `shift`, `pixels_missing_frames`, plus warnings.
+#pragma once
+
+#include <vector>
+
+#include "vitrail/learning/dictionary.h"
+#include "vitrail/model/image.h"
+#include "vitrail/model/ltm.h"
+#include "vitrail/model/parallel.h"
+
+namespace vitrail {
+
+/// How eq. (10)'s l1 radius μ is chosen per pixel.
+enum class MuRule {
+  Auto,       ///< two passes: transmittance from an uncapped fit, 3×3 median, × muScale
+  Fixed,      ///< `mu` for every pixel and channel
+  PerPixel,   ///< `muMap`, (H_c, W_c, C)
+  Unbounded,  ///< no cap (μ = ∞): the non-negative cone of the dictionary only
+};
+
+/// How eq. (11) combines translated windows.
+enum class ShiftMode {
+  Average,  ///< the paper's Appendix: one solve per translation, rows averaged
+  Joint,    ///< one solve over every atom at every translation (the enlarged window)
+};
+
+struct SparseRecoveryOptions {
+  int threads = 0;
+  MuRule muRule = MuRule::Auto;
+  double mu = 1.0;            ///< MuRule::Fixed
+  Image muMap;                ///< MuRule::PerPixel, (H_c, W_c, C)
+  double muScale = 1.0;       ///< MuRule::Auto: μ = muScale × estimated transmittance
+  int shift = 0;              ///< δ of eq. (11), in light pixels
+  ShiftMode shiftMode = ShiftMode::Average;
+  bool coupled = false;       ///< eq. (12)
+  double tolerance = 1e-8;    ///< relative KKT tolerance of each solve
+  double dropBelow = 1e-6;    ///< code weights below this fraction of the row's largest are dropped
+  bool warmStart = true;      ///< start from the neighbouring pixel's code
+  Progress progress;
+};
+
+/// Recovers a coded LTM from observations `Y` `(P, H_c, W_c, C)` and illuminations `L`
+/// `(P, H_l, W_l, C_l)` (C_l = C or 1) in the dictionary `dict`. `geometry.window()` must be
+/// the dictionary's window; the result's window is w_d + 2δ.
+/// \throw InvalidArgument naming the mismatch; Cancelled if the progress callback said stop.
+Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
+                  const SparseRecoveryOptions& options = {});
+
+/// The dictionary's atoms as a coded LTM refers to them.
+std::shared_ptr<const AtomSet> atomSetOf(const Dictionary& dict);
+
+}  // namespace vitrail

@@ -1,0 +1,357 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/recovery/sparse.h"
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <limits>
+#include <mutex>
+#include <unordered_map>
+
+#include "vitrail/recovery/banded.h"
+#include "vitrail/recovery/windows.h"
+#include "vitrail/solvers/l1ball.h"
+
+namespace vitrail {
+
+std::shared_ptr<const AtomSet> atomSetOf(const Dictionary& dict) {
+  auto set = std::make_shared<AtomSet>();
+  set->count = dict.size();
+  set->window = dict.window();
+  set->atoms = dict.atoms();
+  set->metadata = dict.metadata();
+  set->validate();
+  return set;
+}
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// What one solve fits: a design dictionary over a window of width `width`, centred on the
+// pixel's anchor displaced by (cx, cy); design atom j stands for `terms[j]` (atom, shift).
+struct SolveConfig {
+  int cx = 0, cy = 0;
+  int width = 0;
+  Eigen::MatrixXd design;       // K_s × width², row-major convention (atom j = row j)
+  std::vector<CodeTerm> terms;  // per design atom: atom index and shift (weight unused)
+};
+
+std::vector<SolveConfig> makeConfigs(const Dictionary& dict, int delta, ShiftMode mode) {
+  const int wd = dict.window(), K = dict.size(), nu = wd * wd;
+  Eigen::MatrixXd D(K, nu);
+  for (int k = 0; k < K; ++k)
+    for (int m = 0; m < nu; ++m) D(k, m) = dict.atom(k)[m];
+  std::vector<SolveConfig> configs;
+  if (delta == 0 || mode == ShiftMode::Average) {
+    // Eq. (10) / (11) as in the Appendix: the dictionary on each translated window.
+    for (int dy = -delta; dy <= delta; ++dy)
+      for (int dx = -delta; dx <= delta; ++dx) {
+        SolveConfig c;
+        c.cx = dx;
+        c.cy = dy;
+        c.width = wd;
+        c.design = D;
+        c.terms.resize(K);
+        for (int k = 0; k < K; ++k) c.terms[k] = CodeTerm{std::uint16_t(k), std::int8_t(dx), std::int8_t(dy), 0.f};
+        configs.push_back(std::move(c));
+      }
+    return configs;
+  }
+  // Joint: every atom at every translation, embedded in the enlarged window.
+  const int we = wd + 2 * delta, R = (2 * delta + 1) * (2 * delta + 1);
+  SolveConfig c;
+  c.width = we;
+  c.design = Eigen::MatrixXd::Zero(std::int64_t(K) * R, we * we);
+  c.terms.resize(std::size_t(K) * R);
+  int j = 0;
+  for (int dy = -delta; dy <= delta; ++dy)
+    for (int dx = -delta; dx <= delta; ++dx)
+      for (int k = 0; k < K; ++k, ++j) {
+        for (int i = 0; i < wd; ++i)
+          for (int jj = 0; jj < wd; ++jj) c.design(j, (i + delta + dy) * we + jj + delta + dx) = D(k, i * wd + jj);
+        c.terms[j] = CodeTerm{std::uint16_t(k), std::int8_t(dx), std::int8_t(dy), 0.f};
+      }
+  configs.push_back(std::move(c));
+  return configs;
+}
+
+// L_n for a window of width w centred on light pixel (ax, ay): w² × P, rows of cells outside
+// the light plane left at zero (no light arrives there, so no atom mass can explain data).
+void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, int ax, int ay, int w,
+                  Eigen::MatrixXd& ln) {
+  const int h = w / 2, P = light.frames();
+  ln.setZero(w * w, P);
+  for (int i = 0; i < w; ++i)
+    for (int j = 0; j < w; ++j) {
+      const int u = ax - h + j, v = ay - h + i;
+      if (u < 0 || v < 0 || u >= g.light().width || v >= g.light().height) continue;
+      const float* s = light.series(plane, std::int64_t(v) * g.light().width + u);
+      for (int p = 0; p < P; ++p) ln(i * w + j, p) = s[p];
+    }
+}
+
+struct WindowData {
+  std::vector<Eigen::MatrixXd> ln;  // per slot plane: w² × P
+  Eigen::MatrixXd gram;             // (S w²)², blocks L_s L_tᵀ
+};
+
+double median(std::vector<double>& v) {
+  if (v.empty()) return 0;
+  auto mid = v.begin() + v.size() / 2;
+  std::nth_element(v.begin(), mid, v.end());
+  double m = *mid;
+  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), mid));
+  return m;
+}
+
+}  // namespace
+
+Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, const Dictionary& dict,
+                  const SparseRecoveryOptions& opt) {
+  checkAcquisition(Y, L, g, "recover_sparse");
+  require(!dict.empty(), "recover_sparse: the dictionary is empty");
+  require(g.window() == dict.window(), "recover_sparse: the geometry's window is ", g.window(),
+          " but the dictionary's atoms are ", dict.window(), "x", dict.window());
+  require(opt.shift >= 0 && opt.shift <= 8, "recover_sparse: shift (delta) must be in [0, 8], got ", opt.shift);
+  require(dict.size() <= 65536, "recover_sparse: at most 65536 atoms, got ", dict.size());
+  const int C = Y.channels, P = Y.count;
+  const int S = opt.coupled ? C : 1;
+  require(!opt.coupled || C == 3, "recover_sparse: coupled colour (eq. 12) needs 3 channels, got ", C);
+  if (opt.muRule == MuRule::Fixed)
+    require(opt.mu >= 0 && !std::isnan(opt.mu), "recover_sparse: mu must be >= 0, got ", opt.mu);
+  if (opt.muRule == MuRule::PerPixel) {
+    require(opt.muMap.width() == g.camera().width && opt.muMap.height() == g.camera().height &&
+                opt.muMap.channels() == C,
+            "recover_sparse: the mu map is ", opt.muMap.width(), "x", opt.muMap.height(), "x", opt.muMap.channels(),
+            ", expected ", g.camera().width, "x", g.camera().height, "x", C);
+    for (float v : opt.muMap.pixels())
+      require(v >= 0 && !std::isnan(v), "recover_sparse: the mu map holds a negative or NaN value (", v, ")");
+  }
+  require(opt.muScale > 0 && std::isfinite(opt.muScale), "recover_sparse: mu_scale must be positive, got ", opt.muScale);
+
+  const LightSeries light(L, "recover_sparse");
+  const WindowGroups groups(g);
+  const std::vector<SolveConfig> configs = makeConfigs(dict, opt.shift, opt.shiftMode);
+  const int R = int(configs.size());
+  const int wsw = configs.front().width, nus = wsw * wsw;
+  const int Ks = int(configs.front().design.rows());
+  const double termScale = opt.shiftMode == ShiftMode::Average ? 1.0 / R : 1.0;
+  const BandGeometry outGeometry = g.withWindow(dict.window() + 2 * opt.shift);
+  const std::int64_t N = g.cameraPixels();
+  const int Wc = g.camera().width;
+
+  // Light plane of each slot: per-channel LTMs read channel c's plane, coupled ones all three.
+  auto planeFor = [&](int c, int s) { return light.planeOf(opt.coupled ? s : c); };
+
+  std::vector<std::vector<CodeTerm>> rows(std::size_t(N) * C * S);
+  std::vector<double> firstMass;  // (N, C, S) masses of the uncapped pass (MuRule::Auto)
+  std::vector<double> caps(std::size_t(N) * C * S, kInf);
+  if (opt.muRule == MuRule::Fixed) std::fill(caps.begin(), caps.end(), opt.mu);
+  if (opt.muRule == MuRule::PerPixel)
+    for (std::int64_t n = 0; n < N; ++n)
+      for (int c = 0; c < C; ++c)
+        for (int s = 0; s < S; ++s) caps[(n * C + c) * S + s] = opt.muMap.pixels()[n * C + c];
+
+  std::atomic<std::int64_t> solves{0}, failures{0}, fallbacks{0}, missing{0};
+  double maxKkt = 0;
+  std::mutex mergeMutex;
+  const int passes = opt.muRule == MuRule::Auto ? 2 : 1;
+  ProgressTracker progress(N * passes, opt.progress);
+  const int nthreads = resolveThreads(opt.threads);
+
+  struct Workspace {
+    std::vector<L1BallSolver> solvers;  // one per configuration (its column cache stays warm)
+    std::unordered_map<std::int64_t, WindowData> cache;
+    Eigen::VectorXd y, b, q, alpha, muv;
+    std::vector<Eigen::VectorXd> previous;  // per (channel, config): last code
+    Eigen::MatrixXd lnMasked, gramMasked;
+  };
+  std::vector<Workspace> work(nthreads);
+  for (auto& w : work) {
+    w.solvers.resize(R);
+    for (int r = 0; r < R; ++r) {
+      w.solvers[r].setDictionary(configs[r].design, S);
+      w.solvers[r].setTolerance(opt.tolerance);
+    }
+    w.y.resize(P);
+    w.q.resize(std::int64_t(Ks) * S);
+    w.alpha.resize(std::int64_t(Ks) * S);
+    w.muv.resize(S);
+    w.previous.assign(std::size_t(C) * R, Eigen::VectorXd::Zero(std::int64_t(Ks) * S));
+  }
+
+  auto windowData = [&](Workspace& w, int ax, int ay, int c) -> WindowData& {
+    // Key: window centre and the first slot's plane (per-channel mode) or "all" (coupled).
+    const int planeKey = opt.coupled ? 0 : planeFor(c, 0);
+    const std::int64_t key = ((std::int64_t(ay) + 64) * (g.light().width + 128) + (ax + 64)) * 8 + planeKey;
+    auto it = w.cache.find(key);
+    if (it != w.cache.end()) return it->second;
+    WindowData& d = w.cache[key];
+    d.ln.resize(S);
+    for (int s = 0; s < S; ++s) gatherWindow(light, planeFor(c, s), g, ax, ay, wsw, d.ln[s]);
+    Eigen::MatrixXd stacked(std::int64_t(S) * nus, P);
+    for (int s = 0; s < S; ++s) stacked.middleRows(std::int64_t(s) * nus, nus) = d.ln[s];
+    d.gram.setZero(stacked.rows(), stacked.rows());
+    d.gram.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
+    d.gram.triangularView<Eigen::StrictlyUpper>() = d.gram.transpose();
+    return d;
+  };
+
+  auto runPass = [&](bool capped) {
+    parallelFor(0, groups.rowCount(), nthreads, [&](std::int64_t row, int t) {
+      if (progress.cancelled()) return;
+      Workspace& w = work[t];
+      w.cache.clear();  // rows are independent tasks; keep memory bounded
+      for (auto& p : w.previous) p.setZero();
+      double localKkt = 0;
+      std::int64_t done = 0;
+      for (const WindowGroup& grp : groups.row(row)) {
+        for (int r = 0; r < R; ++r) {
+          const SolveConfig& cfg = configs[r];
+          L1BallSolver& solver = w.solvers[r];
+          const Eigen::MatrixXd* loaded = nullptr;
+          for (int c = 0; c < C; ++c) {
+            // Channels sharing a plane share the window, and so the solver's column cache.
+            WindowData& wd = windowData(w, grp.anchor.x + cfg.cx, grp.anchor.y + cfg.cy, c);
+            if (loaded != &wd.gram) solver.computeWindow(wd.gram);
+            loaded = &wd.gram;
+            for (int k = 0; k < grp.count; ++k) {
+              const std::int64_t pix = groups.pixel(grp, k);
+              const int px = int(pix % Wc), py = int(pix / Wc);
+              bool allFinite = true;
+              for (int p = 0; p < P; ++p) {
+                const float v = Y.at(p, py, px, c);
+                const bool ok = std::isfinite(v);
+                allFinite &= ok;
+                w.y[p] = ok ? v : 0.0;
+              }
+              if (!allFinite) {
+                // Leave the missing frames out of this pixel's fit only.
+                if (r == 0 && !capped) ++missing;
+                Eigen::MatrixXd stacked(std::int64_t(S) * nus, P);
+                for (int s = 0; s < S; ++s) stacked.middleRows(std::int64_t(s) * nus, nus) = wd.ln[s];
+                for (int p = 0; p < P; ++p)
+                  if (!std::isfinite(Y.at(p, py, px, c))) stacked.col(p).setZero();
+                w.gramMasked.setZero(stacked.rows(), stacked.rows());
+                w.gramMasked.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
+                w.gramMasked.triangularView<Eigen::StrictlyUpper>() = w.gramMasked.transpose();
+                solver.computeWindow(w.gramMasked);
+              }
+              for (int s = 0; s < S; ++s) {
+                w.b.noalias() = wd.ln[s] * w.y;
+                w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.b;
+              }
+              const std::size_t base = (std::size_t(pix) * C + c) * S;
+              for (int s = 0; s < S; ++s) w.muv[s] = capped ? caps[base + s] : kInf;
+              Eigen::VectorXd& prev = w.previous[std::size_t(c) * R + r];
+              w.alpha = prev;
+              const SolverInfo info = solver.solve(w.q, w.muv, w.alpha, opt.warmStart);
+              if (!allFinite) solver.computeWindow(wd.gram);
+              ++solves;
+              if (info != SolverInfo::Success) ++failures;
+              if (solver.usedFallback()) ++fallbacks;
+              localKkt = std::max(localKkt, solver.kktViolation());
+              prev = w.alpha;
+              if (!capped && opt.muRule == MuRule::Auto) {
+                for (int s = 0; s < S; ++s)
+                  firstMass[base + s] += termScale * w.alpha.segment(std::int64_t(s) * Ks, Ks).sum();
+                continue;  // the second pass makes the codes
+              }
+              for (int s = 0; s < S; ++s) {
+                std::vector<CodeTerm>& out = rows[base + s];
+                if (r == 0) out.clear();
+                for (int j = 0; j < Ks; ++j) {
+                  const double a = w.alpha[std::int64_t(s) * Ks + j];
+                  if (!(a > 0)) continue;
+                  CodeTerm term = cfg.terms[j];
+                  term.weight = float(a * termScale);
+                  out.push_back(term);
+                }
+              }
+            }
+          }
+        }
+        done += grp.count;
+      }
+      progress.advance(done);
+      std::lock_guard<std::mutex> lock(mergeMutex);
+      maxKkt = std::max(maxKkt, localKkt);
+    });
+    progress.throwIfCancelled("recover_sparse");
+  };
+
+  if (opt.muRule == MuRule::Auto) {
+    firstMass.assign(std::size_t(N) * C * S, 0.0);
+    runPass(false);
+    // Transmittance estimate: 3×3 median of the uncapped masses, per channel and slot.
+    const int Hc = g.camera().height;
+    std::vector<double> nb;
+    for (int y = 0; y < Hc; ++y)
+      for (int x = 0; x < Wc; ++x)
+        for (int c = 0; c < C; ++c)
+          for (int s = 0; s < S; ++s) {
+            nb.clear();
+            for (int yy = std::max(0, y - 1); yy <= std::min(Hc - 1, y + 1); ++yy)
+              for (int xx = std::max(0, x - 1); xx <= std::min(Wc - 1, x + 1); ++xx)
+                nb.push_back(firstMass[((std::size_t(yy) * Wc + xx) * C + c) * S + s]);
+            caps[((std::size_t(y) * Wc + x) * C + c) * S + s] = opt.muScale * median(nb);
+          }
+  }
+  runPass(opt.muRule != MuRule::Unbounded);
+  progress.finish();
+  progress.throwIfCancelled("recover_sparse");
+
+  // Prune negligible weights, then flatten into the coded layout.
+  std::vector<std::uint64_t> rowStart(rows.size() + 1, 0);
+  std::vector<CodeTerm> terms;
+  std::size_t total = 0;
+  for (auto& r : rows) {
+    float top = 0;
+    for (const auto& t : r) top = std::max(top, t.weight);
+    const float cut = float(opt.dropBelow) * top;
+    r.erase(std::remove_if(r.begin(), r.end(), [&](const CodeTerm& t) { return t.weight <= cut; }), r.end());
+    total += r.size();
+  }
+  terms.reserve(total);
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    terms.insert(terms.end(), rows[i].begin(), rows[i].end());
+    rowStart[i + 1] = terms.size();
+  }
+  Ltm ltm = Ltm::fromCodes(outGeometry, C, atomSetOf(dict), std::move(rowStart), std::move(terms),
+                           opt.coupled ? Coupling::Coupled : Coupling::PerChannel);
+
+  Metadata& md = ltm.metadata();
+  const char* method = opt.coupled ? "eq12-coupled" : (opt.shift == 0 ? "eq10-l1ball" : "eq11-shifted");
+  md["method"] = std::string(method);
+  md["shift"] = std::int64_t(opt.shift);
+  md["shift_mode"] = std::string(opt.shiftMode == ShiftMode::Average ? "average" : "joint");
+  const char* rule = opt.muRule == MuRule::Auto      ? "auto-median3x3-uncapped-mass"
+                     : opt.muRule == MuRule::Fixed   ? "fixed"
+                     : opt.muRule == MuRule::PerPixel ? "per-pixel"
+                                                      : "unbounded";
+  md["mu_rule"] = std::string(rule);
+  md["mu_scale"] = opt.muScale;
+  if (opt.muRule == MuRule::Fixed) md["mu"] = opt.mu;
+  md["patterns"] = std::int64_t(P);
+  md["atoms"] = std::int64_t(dict.size());
+  md["atom_window"] = std::int64_t(dict.window());
+  md["underdetermined"] = std::int64_t(P <= g.nu());
+  md["solves"] = solves.load();
+  md["solver_failures"] = failures.load();
+  md["fallbacks"] = fallbacks.load();
+  md["max_kkt_violation"] = maxKkt;
+  md["pixels_missing_frames"] = missing.load();
+  md["mean_terms"] = double(ltm.terms().size()) / double(std::max<std::size_t>(1, rows.size()));
+  auto it = dict.metadata().find("material");
+  if (it != dict.metadata().end()) md["material"] = it->second;
+  if (failures.load() > 0)
+    addWarning(ltm, detail::concat(failures.load(), " solve(s) did not reach the KKT tolerance (results are "
+                                   "feasible; see max_kkt_violation)"));
+  if (missing.load() > 0)
+    addWarning(ltm, detail::concat(missing.load(), " pixel-channel(s) had non-finite observations; those frames "
+                                   "were skipped"));
+  return ltm;
+}
+
+}  // namespace vitrail
