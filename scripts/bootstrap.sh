@@ -16,7 +16,7 @@ say() { printf '\033[1m[bootstrap]\033[0m %s\n' "$*"; }
 APT_PACKAGES=(
   build-essential cmake ninja-build pkg-config
   libeigen3-dev pybind11-dev libgtest-dev
-  libopenexr-dev libimath-dev                       # the LTM container
+  libopenexr-dev libimath-dev openexr               # the LTM container (exrheader)
   libopenimageio-dev openimageio-tools              # image stacks (oiiotool, iinfo)
   libopencolorio-dev opencolorio-tools              # colour pipeline (ociocheck)
   libcli11-dev nlohmann-json3-dev libtomlplusplus-dev # command line and capture manifests

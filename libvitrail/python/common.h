@@ -122,5 +122,6 @@ void bindSolvers(py::module_& m);
 void bindL1Ball(py::module_& m);
 void bindLearning(py::module_& m);
 void bindColor(py::module_& m);
+void bindIo(py::module_& m);
 
 }  // namespace vitrail::python

@@ -140,13 +140,14 @@ version) and `history` the learner's convergence (one dict per epoch).)doc")
           },
           py::arg("path"), "Writes the dictionary (lossless; see vitrail.load_dictionary).")
       .def("encode", [](const Dictionary& d, py::object signals, double epsilon, int maxNonZeros, double lambda,
-                        bool returnInfo, int threads) -> py::object {
+                        bool refit, bool returnInfo, int threads) -> py::object {
             FloatArray a = asFloatArray(signals, "Dictionary.encode: signals");
             const auto [data, n] = signalsOf(a, d.window(), "Dictionary.encode: signals");
             CodingOptions o;
             o.epsilon = epsilon;
             o.maxNonZeros = maxNonZeros;
             o.lambda = lambda;
+            o.refit = refit;
             o.threads = threads;
             CodingReport rep;
             std::vector<float> codes;
@@ -166,11 +167,12 @@ version) and `history` the learner's convergence (one dict per epoch).)doc")
             return py::make_tuple(out, info);
           },
           py::arg("signals"), py::kw_only(), py::arg("epsilon") = 0.05, py::arg("max_nonzeros") = 0,
-          py::arg("lambda_") = 0.0, py::arg("return_info") = false, py::arg("threads") = 0,
+          py::arg("lambda_") = 0.0, py::arg("refit") = false, py::arg("return_info") = false, py::arg("threads") = 0,
           R"doc(Sparse-codes signals (n, w, w) or (n, w*w): per signal, min ||alpha||_1 s.t.
 ||b - alpha D|| <= epsilon ||b||, alpha >= 0 (Algorithm 1's coder, a positive-Lasso homotopy run on the
 atoms scaled to unit l2 norm), with at most max_nonzeros non-zeros (0 = no cap) and stopping at
-lambda_ (0 = none). Returns codes (n, K) float32 for the unit-mass atoms (signal ~ codes @ atoms), and
+lambda_ (0 = none); refit=True then refits the chosen support by non-negative least squares (undoing
+the l1 shrinkage; codes are then no longer min-l1). Returns codes (n, K) float32 for the unit-mass atoms (signal ~ codes @ atoms), and
 with return_info=True also a dict of per-signal arrays: lambda (of the unit-l2 problem), residual,
 nonzeros, stop.)doc")
       .def("decode", [](const Dictionary& d, py::object codes) {
@@ -286,20 +288,23 @@ being the 99th percentile of the components' extents, in cells.)doc");
       },
       py::arg("ltms"), py::arg("atoms") = 256, py::arg("shift") = 1, py::kw_only(), py::arg("material") = "",
       py::arg("threshold") = 0.02, py::arg("epsilon") = 0.05, py::arg("max_nonzeros") = 0,
-      py::arg("batch_size") = 1024, py::arg("epochs") = 10, py::arg("max_training") = 0, py::arg("seed") = 0,
-      py::arg("progress") = py::none(), py::arg("tolerance") = 1e-3, py::arg("connectivity") = 8,
+      py::arg("batch_size") = 1024, py::arg("epochs") = 10, py::arg("max_training") = 500000, py::arg("seed") = 0,
+      py::arg("progress") = py::none(), py::arg("tolerance") = 1e-2, py::arg("connectivity") = 8,
       py::arg("keep_border") = false, py::arg("threads") = 0,
       R"doc(Learns a material dictionary, Algorithm 1.
 
 ltms is an Ltm, a list of Ltm (pooled as vitrail.training_set does, with shift, threshold,
-connectivity, keep_border, max_training, seed) or an already pooled (n, w, w) training array (each
-sample scaled to unit l2 norm). The learner alternates the l1 step, min ||alpha||_1 s.t.
+connectivity, keep_border, seed) or an already pooled (n, w, w) training array (each sample scaled
+to unit l2 norm). max_training (default 500000; 0 = all) subsamples the pooled set uniformly: online
+learning gains nothing measurable beyond that (K = 1024 from 1.9M pooled vectors reached the same
+representation SNR as from 300k), and it bounds memory and time. The learner alternates the l1 step, min ||alpha||_1 s.t.
 ||b - alpha D|| <= epsilon ||b||, alpha >= 0 (a positive-Lasso homotopy; max_nonzeros caps the
 non-zeros), and the l2 step, min_D sum ||b - alpha D||^2 over non-negative atoms of norm <= 1
 (block-coordinate descent on the sufficient statistics, Mairal et al. 2010), online in mini-batches
 of batch_size (0 or >= n: full batch) for up to `epochs` epochs, stopping early once objective and
-mean ||alpha||_1 change by less than `tolerance`. Atoms start as random training samples (seeded);
-unused or duplicated atoms are re-seeded between epochs; the result's atoms have unit mass.
+mean ||alpha||_1 change by less than `tolerance` (relative, between epochs). Atoms start as random
+training samples (seeded); unused or duplicated atoms are re-seeded between epochs; the result's
+atoms have unit mass.
 progress(fraction) may return False to cancel (raises vitrail.Cancelled).)doc");
 
   m.def("lasso_homotopy", [](const Eigen::MatrixXd& D, const Eigen::VectorXd& b, double epsilon, int maxNonZeros,

@@ -40,4 +40,5 @@ PYBIND11_MODULE(_vitrail, m) {
   python::bindL1Ball(m);
   python::bindLearning(m);
   python::bindColor(m);
+  python::bindIo(m);  // reopens Ltm (save); after bindModel
 }

@@ -90,7 +90,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 
-mu: 'auto' (two passes: uncapped fit, 3x3 median of the masses, x mu_scale), a number, an
+mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an
 (H_c, W_c, C) array, or 'unbounded'/None. shift: delta of eq. (11) (translations in
 [-delta, delta]^2), combined by 'average' (the Appendix) or 'joint' (one solve over all
 translated atoms). coupled: eq. (12), three codes per output channel over the RGB window.)doc");

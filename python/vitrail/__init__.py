@@ -42,6 +42,26 @@ from ._vitrail import (  # noqa: F401  (colour management through OCIO)
     convert_colorspace,
     to_display,
 )
+from ._vitrail import (  # noqa: F401  (the l1-ball solver of eqs. 10-12 and its penalised form)
+    L1BallSolver,
+    factored_gram,
+    l1ball,
+    l1ball_factored,
+    l1ball_gram,
+    nn_lasso,
+    nn_lasso_gram,
+)
+from . import simulate  # noqa: F401,E402  (procedural glass, illumination ensembles, noise)
+
+from ._vitrail import (  # noqa: F401  (LTM and dictionary files, OpenEXR)
+    inspect,
+    load,
+    load_dictionary_exr,
+    load_ltm,
+    load_region,
+    save_dictionary_exr,
+    save_ltm,
+)
 
 __version__ = _vitrail.__version__
 
@@ -102,7 +122,8 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
     mu : "auto", float, array (H_c, W_c, C), or "unbounded"/None
         The l1 radius of eq. (10). Atoms have unit mass, so it bounds each pixel's total
         transmittance. "auto" (no knowledge of the truth): a first uncapped pass estimates
-        each pixel's transmittance, its 3x3 median times ``mu_scale`` is the cap of a second pass.
+        each pixel's transmittance (its code's mass); rows whose mass exceeds ``mu_scale`` times
+        the channel's 99th percentile are solved again capped at that bound.
     shift : int
         delta of eq. (11): translated windows in [-delta, delta]^2, combined by ``shift_mode``
         "average" (the paper's Appendix) or "joint" (one solve over all translated atoms).
@@ -123,3 +144,6 @@ __all__ = [
 ]
 __all__ += ["ColorConfig", "ColorProcessor", "convert_colorspace", "to_display", "recover_sparse"]
 __all__ += ["Dictionary", "lasso_homotopy", "learn_dictionary", "load_dictionary", "save_dictionary", "training_set"]
+__all__ += ["simulate"]
+__all__ += ["inspect", "load", "load_dictionary_exr", "load_ltm", "load_region", "save_dictionary_exr", "save_ltm"]
+__all__ += ["L1BallSolver", "factored_gram", "l1ball", "l1ball_factored", "l1ball_gram", "nn_lasso", "nn_lasso_gram"]

@@ -534,6 +534,10 @@ TEST(LtmFile, MalformedFilesGiveFormatError) {
   const std::string bytesB = readBytes(dir.file("b.exr")), bytesC = readBytes(dir.file("c.exr"));
   const std::string bad = dir.file("bad.exr");
 
+  // Attribute edits: first caught by the header checksum, then (check skipped) by the
+  // consistency checks behind it.
+  for (bool skip : {false, true}) {
+  detail::setSkipHeaderChecksumForTesting(skip);
   for (const std::string* src : {&bytesB, &bytesC}) {
     // Truncated anywhere: inside the magic, the headers, the offset tables, the tiles.
     for (std::size_t cut : {std::size_t(0), std::size_t(3), std::size_t(7), std::size_t(8), std::size_t(100),
@@ -581,6 +585,8 @@ TEST(LtmFile, MalformedFilesGiveFormatError) {
   writeBytes(bad, withInt(bytesC, "chunkCount", 1 << 30));
   expectFormatError(bad, "huge chunk count");
   EXPECT_THROW(loadDictionaryExr(dir.file("b.exr")), FormatError);
+  }
+  detail::setSkipHeaderChecksumForTesting(false);
 
   // Random byte flips: never a crash, never another exception; most are caught.
   std::uniform_int_distribution<int> byte(0, 255);

@@ -132,6 +132,7 @@ void saveDictionaryExr(const Dictionary& dict, const std::string& path, const Lt
                                      dict.window(), ", atom k at grid cell (k mod cols, k div cols). See "
                                      "docs/ltm_file_format.md."));
   writeMetadata(h, dict.metadata(), op);
+  signHeader(h);
 
   AtomicFile file(path, op);
   try {
@@ -168,6 +169,8 @@ Dictionary loadDictionaryExr(const std::string& path) {
     HeaderReader hr(h0, op, path, h0.hasName() ? h0.name() : std::string("0"));
     const std::string kind = hr.text("vitrail:kind");
     if (kind != "dictionary" && kind != "coded") hr.fail("vitrail:kind is '" + kind + "', not a dictionary");
+    // The dictionary of a coded LTM file: the whole file's headers must hold together.
+    if (kind == "coded") inspectLtm(path);
     int count = 0, window = 0;
     std::vector<float> atoms = readAtomMosaic(in, part, file, op, count, window);
     const Imf::Header& h = in.header(part);

@@ -6,6 +6,7 @@
 #include <ImfDoubleAttribute.h>
 #include <ImfFloatAttribute.h>
 #include <ImfIntAttribute.h>
+#include <ImfBoxAttribute.h>
 #include <ImfMatrixAttribute.h>
 #include <ImfName.h>
 #include <ImfStringAttribute.h>
@@ -27,17 +28,81 @@ namespace vitrail {
 
 namespace {
 std::atomic<std::int64_t> g_writeFault{-1};
+std::atomic<bool> g_skipChecksum{false};
 thread_local std::uint64_t t_bytesRead = 0;
 }  // namespace
 
 namespace detail {
 void setWriteFaultForTesting(std::int64_t bytes) { g_writeFault = bytes; }
+void setSkipHeaderChecksumForTesting(bool skip) { g_skipChecksum = skip; }
 std::uint64_t bytesReadByLastLoad() { return t_bytesRead; }
 }  // namespace detail
 
 namespace io_detail {
 
 void recordBytesRead(std::uint64_t n) { t_bytesRead = n; }
+
+namespace {
+
+constexpr const char* kChecksum = "vitrail:headerChecksum";
+
+/// (name, type, value bytes as in the file) of the attributes the checksum covers.
+using SignedAttributes = std::map<std::string, std::pair<std::string, std::string>>;
+
+std::string checksumOf(const SignedAttributes& attrs) {
+  std::uint64_t h = 1469598103934665603ull;
+  auto feed = [&](const std::string& bytes) {
+    for (char c : bytes) {
+      h ^= std::uint8_t(c);
+      h *= 1099511628211ull;
+    }
+  };
+  for (const auto& [name, tv] : attrs) {
+    const std::uint32_t n = std::uint32_t(tv.second.size());
+    feed(name + '\0' + tv.first + '\0');
+    feed(std::string{char(n & 0xff), char((n >> 8) & 0xff), char((n >> 16) & 0xff), char(n >> 24)});
+    feed(tv.second);
+  }
+  char buf[17];
+  std::snprintf(buf, sizeof buf, "%016llx", (unsigned long long)h);
+  return buf;
+}
+
+template <class T>
+void appendLe(std::string& out, T v) {
+  unsigned char b[sizeof(T)];
+  std::memcpy(b, &v, sizeof(T));  // x86 and ARM hosts are little-endian, as EXR is
+  out.append(reinterpret_cast<const char*>(b), sizeof(T));
+}
+
+}  // namespace
+
+void signHeader(Imf::Header& h) {
+  SignedAttributes attrs;
+  for (auto it = h.begin(); it != h.end(); ++it) {
+    const std::string name = it.name();
+    const Imf::Attribute& a = it.attribute();
+    std::string v;
+    if (name == "dataWindow") {
+      const Imath::Box2i& b = static_cast<const Imf::Box2iAttribute&>(a).value();
+      for (int x : {b.min.x, b.min.y, b.max.x, b.max.y}) appendLe(v, std::int32_t(x));
+    } else if (name.rfind("vitrail:", 0) == 0 && name != kChecksum) {
+      if (const auto* i = dynamic_cast<const Imf::IntAttribute*>(&a)) appendLe(v, std::int32_t(i->value()));
+      else if (const auto* d = dynamic_cast<const Imf::DoubleAttribute*>(&a)) appendLe(v, d->value());
+      else if (const auto* s = dynamic_cast<const Imf::StringAttribute*>(&a)) v = s->value();
+      else if (const auto* m = dynamic_cast<const Imf::M33dAttribute*>(&a)) {
+        for (int r = 0; r < 3; ++r)
+          for (int c = 0; c < 3; ++c) appendLe(v, m->value()[r][c]);
+      } else {
+        throw std::logic_error("signHeader: unexpected attribute type for " + name);
+      }
+    } else {
+      continue;
+    }
+    attrs[name] = {a.typeName(), v};
+  }
+  h.insert(kChecksum, Imf::StringAttribute(checksumOf(attrs)));
+}
 
 [[noreturn]] void formatError(const std::string& op, const std::string& path, const std::string& what) {
   throw FormatError(op + ": '" + path + "': " + what);
@@ -321,6 +386,21 @@ ExrProbe probeExr(FileReader& file, const char* op) {
   if (formatVersion != kLtmFormatVersion)
     fail(detail::concat("unsupported vitrail:formatVersion ", formatVersion, " (this library reads version ",
                         kLtmFormatVersion, ")"));
+
+  // Every part's vitrail: attributes and data window are signed (see signHeader).
+  for (std::size_t p = 0; p < probe.parts.size(); ++p) {
+    const auto& attrs = probe.parts[p].attributes;
+    const auto sum = attrs.find(kChecksum);
+    if (sum == attrs.end() || sum->second.type != "string")
+      fail(detail::concat("part ", p, " has no vitrail:headerChecksum"));
+    SignedAttributes signedAttrs;
+    for (const auto& [name, a] : attrs)
+      if (name == "dataWindow" || (name.rfind("vitrail:", 0) == 0 && name != kChecksum))
+        signedAttrs[name] = {a.type, a.value};
+    if (!g_skipChecksum && checksumOf(signedAttrs) != sum->second.value)
+      fail(detail::concat("part ", p, ": header checksum mismatch (vitrail: attributes or the data window were "
+                          "modified or corrupted)"));
+  }
 
   std::int64_t totalChunks = 0;
   for (std::size_t p = 0; p < probe.parts.size(); ++p) {

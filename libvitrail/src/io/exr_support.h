@@ -146,6 +146,12 @@ ExrProbe probeExr(FileReader& file, const char* op);
 // ----------------------------------------------------------------------------------------
 // Attributes and errors.
 
+/// Adds `vitrail:headerChecksum`: a 64-bit FNV-1a (16 hex digits) of every `vitrail:` attribute
+/// and the data window of `h`, as stored in the file (name, type, size, value bytes, sorted by
+/// name). EXR headers carry no checksum of their own, so this is what catches an attribute that
+/// was edited or corrupted into a value that is still plausible. Call it last.
+void signHeader(Imf::Header& h);
+
 /// `vitrail:meta:<key>` attributes (and `vitrail:meta.int64:<key>`) from/to a Metadata.
 void writeMetadata(Imf::Header& h, const Metadata& md, const char* op);
 Metadata readMetadata(const Imf::Header& h);

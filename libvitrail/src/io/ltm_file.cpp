@@ -268,6 +268,8 @@ void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
     headers.push_back(std::move(d));
   }
 
+  for (Imf::Header& h : headers) signHeader(h);
+
   AtomicFile file(path, op);
   try {
     {

@@ -138,6 +138,9 @@ Dictionary Dictionary::fromAtoms(int window, std::vector<float> atoms, Metadata 
       mass += a[m];
     }
     require(mass > 0 && std::isfinite(mass), "Dictionary: atom ", k, " is all zero (or its mass overflows)");
+    // Atoms already of unit mass to float precision are kept bit for bit, so that reading back a
+    // saved dictionary through fromAtoms is lossless.
+    if (std::abs(mass - 1.0) <= 4e-7 * std::sqrt(double(nu))) continue;
     for (std::size_t m = 0; m < nu; ++m) a[m] = float(a[m] / mass);
   }
   Dictionary d;

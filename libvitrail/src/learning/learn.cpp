@@ -9,6 +9,7 @@
 #include <queue>
 
 #include "random.h"
+#include "vitrail/solvers/nnls.h"
 #include "vitrail/version.h"
 
 namespace vitrail {
@@ -42,7 +43,8 @@ class Coder {
  public:
   static constexpr std::int64_t kChunk = 16;
 
-  Coder(int threads, int K, int maxNonZeros, double lambda = 0) : solvers_(threads), q_(threads) {
+  Coder(int threads, int K, int maxNonZeros, double lambda = 0, bool refit = false)
+      : solvers_(threads), q_(threads), refit_(refit ? threads : 0) {
     for (HomotopySolver& s : solvers_) s.setMaxNonZeros(maxNonZeros).setLambda(lambda);
     for (Eigen::MatrixXd& q : q_) q.resize(K, kChunk);
   }
@@ -65,20 +67,50 @@ class Coder {
         const std::int64_t i = first + l;
         s.setEpsilon(relEps * std::sqrt(std::max(bb[i], 0.0)));
         s.solve(q.col(l), bb[i]);
-        const int k = s.nonZeros();
-        std::copy(s.activeSet(), s.activeSet() + k, out.idx.data() + std::size_t(i) * out.cap);
-        std::copy(s.activeValues(), s.activeValues() + k, out.val.data() + std::size_t(i) * out.cap);
+        int k = s.nonZeros();
+        int* idx = out.idx.data() + std::size_t(i) * out.cap;
+        double* val = out.val.data() + std::size_t(i) * out.cap;
+        std::copy(s.activeSet(), s.activeSet() + k, idx);
+        std::copy(s.activeValues(), s.activeValues() + k, val);
+        out.r2[i] = s.residual() * s.residual();
+        if (!refit_.empty() && k > 0) k = refitSupport(refit_[t], s.gram(), q.col(l), bb[i], idx, val, k, &out.r2[i]);
         out.nnz[i] = k;
         out.lambda[i] = s.lambda();
-        out.r2[i] = s.residual() * s.residual();
         out.stop[i] = std::uint8_t(s.stop());
       }
     });
   }
 
  private:
+  struct Refit {
+    NnlsSolver nnls;
+    Eigen::MatrixXd Q;
+    Eigen::VectorXd q, x;
+  };
+  // Non-negative least squares on the support the homotopy chose (the Lasso's shrinkage undone);
+  // compacts the non-zeros left and returns their count. Allocates when the support size changes:
+  // an `encode` option, not part of learning.
+  static int refitSupport(Refit& r, const Eigen::MatrixXd& Q, const Eigen::Ref<const Eigen::VectorXd>& q, double bb,
+                          int* idx, double* val, int k, double* r2) {
+    r.Q.resize(k, k);
+    r.q.resize(k);
+    for (int a = 0; a < k; ++a) {
+      r.q[a] = q[idx[a]];
+      for (int b = 0; b < k; ++b) r.Q(a, b) = Q(idx[a], idx[b]);
+    }
+    r.x = Eigen::Map<const Eigen::VectorXd>(val, k);
+    r.nnls.compute(r.Q);
+    r.nnls.solve(r.q, r.x, true);
+    *r2 = std::max(0.0, bb - 2 * r.q.dot(r.x) + r.x.dot(r.Q * r.x));
+    int n = 0;
+    for (int a = 0; a < k; ++a)
+      if (r.x[a] > 0) idx[n] = idx[a], val[n] = r.x[a], ++n;
+    return n;
+  }
+
   std::vector<HomotopySolver> solvers_;
   std::vector<Eigen::MatrixXd> q_;
+  std::vector<Refit> refit_;
 };
 
 // Q = D'D by column blocks in parallel (same reason as above).
@@ -170,7 +202,8 @@ Dictionary learnDictionary(const TrainingSet& set, const LearnOptions& opt) {
   const std::int64_t eta = full ? n : opt.batchSize;
   const std::int64_t batches = (n + eta - 1) / eta;
   const int threads = resolveThreads(opt.threads);
-  const int cap = opt.maxNonZeros > 0 ? std::min(K, opt.maxNonZeros) : K;
+  // A code has at most rank(Q) ≤ ν non-zeros (dependent atoms are skipped), whatever the cap.
+  const int cap = std::min({K, nu, opt.maxNonZeros > 0 ? opt.maxNonZeros : K});
   SplitMix64 rng(opt.seed);
 
   // Initialise from K distinct random training vectors (repeats, perturbed, if there are fewer).
@@ -386,10 +419,10 @@ std::vector<float> encode(const Dictionary& dict, const float* signals, std::int
   Eigen::VectorXd norms;
   const Eigen::MatrixXd D = dict.unitL2Atoms(&norms);
   const int threads = resolveThreads(opt.threads);
-  const int cap = opt.maxNonZeros > 0 ? std::min(K, opt.maxNonZeros) : K;
+  const int cap = std::min({K, nu, opt.maxNonZeros > 0 ? opt.maxNonZeros : K});  // as in learnDictionary
   Eigen::MatrixXd Q;
   gram(D, Q, threads);
-  Coder coder(threads, K, opt.maxNonZeros, opt.lambda);
+  Coder coder(threads, K, cap, opt.lambda, opt.refit);
   coder.setGram(Q);
   if (report) {
     report->lambda.assign(count, 0);

@@ -96,15 +96,6 @@ struct WindowData {
   Eigen::MatrixXd gram;             // (S w²)², blocks L_s L_tᵀ
 };
 
-double median(std::vector<double>& v) {
-  if (v.empty()) return 0;
-  auto mid = v.begin() + v.size() / 2;
-  std::nth_element(v.begin(), mid, v.end());
-  double m = *mid;
-  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), mid));
-  return m;
-}
-
 }  // namespace
 
 Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, const Dictionary& dict,
@@ -147,6 +138,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   std::vector<std::vector<CodeTerm>> rows(std::size_t(N) * C * S);
   std::vector<double> firstMass;  // (N, C, S) masses of the uncapped pass (MuRule::Auto)
   std::vector<double> caps(std::size_t(N) * C * S, kInf);
+  std::vector<char> resolve;  // rows the second pass must solve again (MuRule::Auto)
   if (opt.muRule == MuRule::Fixed) std::fill(caps.begin(), caps.end(), opt.mu);
   if (opt.muRule == MuRule::PerPixel)
     for (std::int64_t n = 0; n < N; ++n)
@@ -219,6 +211,13 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
             for (int k = 0; k < grp.count; ++k) {
               const std::int64_t pix = groups.pixel(grp, k);
               const int px = int(pix % Wc), py = int(pix / Wc);
+              const std::size_t base = (std::size_t(pix) * C + c) * S;
+              if (capped && !resolve.empty()) {
+                // Auto's second pass: only rows whose first-fit mass was capped change.
+                bool any = false;
+                for (int s = 0; s < S; ++s) any |= bool(resolve[base + s]);
+                if (!any) continue;
+              }
               bool allFinite = true;
               for (int p = 0; p < P; ++p) {
                 const float v = Y.at(p, py, px, c);
@@ -242,7 +241,6 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 w.b.noalias() = wd.ln[s] * w.y;
                 w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.b;
               }
-              const std::size_t base = (std::size_t(pix) * C + c) * S;
               for (int s = 0; s < S; ++s) w.muv[s] = capped ? caps[base + s] : kInf;
               Eigen::VectorXd& prev = w.previous[std::size_t(c) * R + r];
               w.alpha = prev;
@@ -253,11 +251,9 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               if (solver.usedFallback()) ++fallbacks;
               localKkt = std::max(localKkt, solver.kktViolation());
               prev = w.alpha;
-              if (!capped && opt.muRule == MuRule::Auto) {
+              if (!capped && opt.muRule == MuRule::Auto)
                 for (int s = 0; s < S; ++s)
                   firstMass[base + s] += termScale * w.alpha.segment(std::int64_t(s) * Ks, Ks).sum();
-                continue;  // the second pass makes the codes
-              }
               for (int s = 0; s < S; ++s) {
                 std::vector<CodeTerm>& out = rows[base + s];
                 if (r == 0) out.clear();
@@ -284,19 +280,28 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   if (opt.muRule == MuRule::Auto) {
     firstMass.assign(std::size_t(N) * C * S, 0.0);
     runPass(false);
-    // Transmittance estimate: 3×3 median of the uncapped masses, per channel and slot.
-    const int Hc = g.camera().height;
-    std::vector<double> nb;
-    for (int y = 0; y < Hc; ++y)
-      for (int x = 0; x < Wc; ++x)
-        for (int c = 0; c < C; ++c)
-          for (int s = 0; s < S; ++s) {
-            nb.clear();
-            for (int yy = std::max(0, y - 1); yy <= std::min(Hc - 1, y + 1); ++yy)
-              for (int xx = std::max(0, x - 1); xx <= std::min(Wc - 1, x + 1); ++xx)
-                nb.push_back(firstMass[((std::size_t(yy) * Wc + xx) * C + c) * S + s]);
-            caps[((std::size_t(y) * Wc + x) * C + c) * S + s] = opt.muScale * median(nb);
-          }
+    // A first fit's mass is the pixel's transmittance estimate; only outliers — masses above
+    // muScale times the 99th percentile of their channel (and slot) — are capped there, since
+    // a cap that binds on ordinary pixels only shrinks them (measured: it costs dB under
+    // Gaussian patterns, where the dictionary's cone alone regularises well).
+    resolve.assign(std::size_t(N) * C * S, 0);
+    for (int c = 0; c < C; ++c)
+      for (int s = 0; s < S; ++s) {
+        std::vector<double> masses;
+        for (std::int64_t n = 0; n < N; ++n) {
+          const double m = firstMass[(std::size_t(n) * C + c) * S + s];
+          if (m > 0) masses.push_back(m);
+        }
+        if (masses.empty()) continue;
+        auto q = masses.begin() + std::ptrdiff_t(0.99 * double(masses.size() - 1));
+        std::nth_element(masses.begin(), q, masses.end());
+        const double bound = opt.muScale * *q;
+        for (std::int64_t n = 0; n < N; ++n) {
+          const std::size_t i = (std::size_t(n) * C + c) * S + s;
+          caps[i] = std::min(firstMass[i], bound);
+          resolve[i] = firstMass[i] > bound;
+        }
+      }
   }
   runPass(opt.muRule != MuRule::Unbounded);
   progress.finish();
@@ -326,7 +331,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["method"] = std::string(method);
   md["shift"] = std::int64_t(opt.shift);
   md["shift_mode"] = std::string(opt.shiftMode == ShiftMode::Average ? "average" : "joint");
-  const char* rule = opt.muRule == MuRule::Auto      ? "auto-median3x3-uncapped-mass"
+  const char* rule = opt.muRule == MuRule::Auto      ? "auto-first-fit-mass-capped-at-p99"
                      : opt.muRule == MuRule::Fixed   ? "fixed"
                      : opt.muRule == MuRule::PerPixel ? "per-pixel"
                                                       : "unbounded";

@@ -510,8 +510,9 @@ SimulatedGlass simulateGlass(const BandGeometry& g, int channels, const GlassMat
       if (mat.shiftAmplitude > 0) {
         const double fu = wk.f[FShiftU][x], fv = wk.f[FShiftV][x];
         const double q = mat.shiftAmplitude / std::sqrt(1 + fu * fu + fv * fv);
-        su = q * fu;
-        sv = q * fv;
+        // Rounded to float like the reported `shifts`, so that they describe the PSF exactly.
+        su = double(float(q * fu));
+        sv = double(float(q * fv));
       }
       out.shifts.at(y, x, 0) = float(su);
       out.shifts.at(y, x, 1) = float(sv);

@@ -14,6 +14,12 @@ namespace vitrail {
 
 namespace {
 
+// All entries finite, in one vectorised pass (x·0 is NaN exactly for ±∞ and NaN).
+template <class V>
+bool allFinite(const V& v) {
+  return (v.array() * 0.0).sum() == 0.0;
+}
+
 constexpr double kInf = std::numeric_limits<double>::infinity();
 // A joining column whose pivot² is below this fraction of its diagonal is numerically
 // dependent on the free ones (duplicated atoms, |F| = rank Q): it is skipped for the solve.
@@ -58,7 +64,6 @@ void L1BallSolver::allocate() {
   cand2_.assign(K, -1);
   gmin_.resize(groups_);
   gmax_.resize(groups_);
-  candBuf_.assign(std::max(1, std::min(K, pricing_)), {0.0, -1});
   nCand_ = 0;
   gF_.resize(cap_);
   d_.resize(cap_);
@@ -249,12 +254,21 @@ void L1BallSolver::freeGradient(const Eigen::Ref<const Eigen::VectorXd>& x) {
 }
 
 void L1BallSolver::fullGradient(const Eigen::Ref<const Eigen::VectorXd>& x) {
-  // Only the free variables can be non-zero: O(K·|F|).
-  g_ = -qw_;
-  for (int j = 0; j < n_; ++j) {
-    const double a = x[idx_[j]];
-    if (a != 0.0) g_.noalias() += a * Eigen::Map<const Eigen::VectorXd>(column(idx_[j]), K_);
+  // Only the free variables can be non-zero: O(K·|F|), four columns per sweep of g (one load
+  // and store of g per four columns instead of per column).
+  using CVec = Eigen::Map<const Eigen::VectorXd>;
+  int j = 0;
+  for (; j + 4 <= n_; j += 4) {
+    const double a0 = x[idx_[j]], a1 = x[idx_[j + 1]], a2 = x[idx_[j + 2]], a3 = x[idx_[j + 3]];
+    const CVec c0(column(idx_[j]), K_), c1(column(idx_[j + 1]), K_), c2(column(idx_[j + 2]), K_),
+        c3(column(idx_[j + 3]), K_);
+    if (j == 0)
+      g_ = a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3 - qw_;
+    else
+      g_ += a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3;
   }
+  if (j == 0) g_ = -qw_;
+  for (; j < n_; ++j) g_.noalias() += x[idx_[j]] * CVec(column(idx_[j]), K_);
 }
 
 void L1BallSolver::applyQ(const Eigen::VectorXd& v, Eigen::VectorXd& out) {
@@ -314,6 +328,7 @@ void L1BallSolver::removeFree(int p) {
   pos_[idx_[p]] = -1;
   for (int i = p; i < n_ - 1; ++i) {
     idx_[i] = idx_[i + 1];
+    gF_[i] = gF_[i + 1];
     pos_[idx_[i]] = i;
   }
   --n_;
@@ -360,13 +375,13 @@ bool L1BallSolver::newtonStep(const Eigen::Ref<const Eigen::VectorXd>& x) {
     const int c = groupOf(idx_[i]);
     d_[i] = -gF_[i] + (capActive_[c] ? rho_ * (mu_[c] - sums_[c]) : 0.0);
   }
-  dense::choleskySolveInPlace(L, n, cap_, d_.data());
+  detail::cholSolve(L, n, cap_, d_.data());
   thetaStep_.setZero();
   if (m > 0) {
     for (int a = 0; a < m; ++a) {
       double* za = z_.data() + std::size_t(a) * cap_;
       for (int i = 0; i < n; ++i) za[i] = groupOf(idx_[i]) == activeCaps_[a] ? 1.0 : 0.0;
-      dense::choleskySolveInPlace(L, n, cap_, za);
+      detail::cholSolve(L, n, cap_, za);
     }
     for (int a = 0; a < m; ++a) {
       const int ca = activeCaps_[a];
@@ -438,7 +453,7 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
     if (!atOptimum) {
       if (iterations_ >= maxIt) return SolverInfo::NoConvergence;
       ++iterations_;
-      freeGradient(x);
+      if (!gFreeValid_) freeGradient(x), gFreeValid_ = true;
       if (!newtonStep(x)) return SolverInfo::NumericalIssue;
       if (entered >= 0) {
         if (!(d_[n_ - 1] > 0)) {
@@ -473,6 +488,12 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
           if (tc < t) t = tc, blockCap = c, blockVar = -1;
         }
       t = std::min(t, 1.0);
+      // The free gradient follows in O(|F|): the step solves Q_FF d = −g_F − Eθ, so after it
+      // g_F ← (1 − t) g_F − t E θ. Full pricings refresh it from scratch.
+      for (int i = 0; i < n_; ++i) {
+        const int c = groupOf(idx_[i]);
+        gF_[i] = (1 - t) * gF_[i] - (capActive_[c] ? t * thetaStep_[c] : 0.0);
+      }
       bool snapped = false;
       for (int i = 0; i < n_; ++i) {
         const double old = x[idx_[i]], now = old + t * d_[i];
@@ -537,7 +558,7 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
     // may join, and always before optimality is declared. Any variable with a negative
     // reduced gradient is a valid choice; the short list only saves the K-long passes.
     int best = -1;
-    double bestR = -gtol;
+    double bestR = -gtol, bestG = 0;
     for (int j = 0; j < n_; ++j) colPtr_[j] = column(idx_[j]);
     for (int i = 0; i < nCand_; ++i) {
       const int k = cand_[i];
@@ -546,7 +567,7 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
       for (int j = 0; j < n_; ++j) gk += x[idx_[j]] * colPtr_[j][k];
       const int c = groupOf(k);
       const double r = gk + (capActive_[c] ? theta_[c] : 0.0);
-      if (r < bestR) bestR = r, best = k;
+      if (r < bestR) bestR = r, best = k, bestG = gk;
     }
     // The list is used up when its best is much weaker than the last full pricing's best.
     if (best >= 0 && bestR > refreshRatio_ * lastFullBest_) best = -1, bestR = -gtol;
@@ -554,39 +575,39 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
     if (fullPricing) {
       ++fullPricings_;
       fullGradient(x);
-      // One pass keeps the `pricing_` most negative in a bounded max-heap: once it is full,
-      // only entries below its top get in, so the pass is a comparison per variable.
-      const auto weaker = [](const std::pair<double, int>& a, const std::pair<double, int>& b) {
-        return a.first < b.first;
-      };
-      const auto heap = candBuf_.begin();
+      for (int i = 0; i < n_; ++i) gF_[i] = g_[idx_[i]];  // drift of the O(|F|) updates ends here
+      gFreeValid_ = true;
+      // Pass 1 (vectorised): the most negative reduced gradient per block. Pass 2 lists the
+      // variables within refreshRatio of it (they keep the list from running dry at once) and
+      // finds the best eligible one; a third pass at −gtol is needed only when everything
+      // that strong is ineligible (free or skipped).
+      double lo = 0;
+      for (int c = 0; c < groups_; ++c)
+        if (mu_[c] > 0)
+          lo = std::min(lo, g_.segment(Eigen::Index(c) * blockSize_, blockSize_).minCoeff() +
+                                (capActive_[c] ? theta_[c] : 0.0));
       int m = 0;
-      double thr = -gtol;
-      for (int c = 0; c < groups_; ++c) {
-        if (!(mu_[c] > 0)) continue;
-        const double th = capActive_[c] ? theta_[c] : 0.0;
-        const int k0 = c * blockSize_, k1 = k0 + blockSize_;
-        for (int k = k0; k < k1; ++k) {
-          const double r = g_[k] + th;
-          if (!(r < thr) || pos_[k] >= 0 || excluded_[k]) continue;
-          if (r < bestR) bestR = r, best = k;
-          if (pricing_ == 0) {
-            thr = r;
-          } else if (m < pricing_) {
-            candBuf_[m++] = {r, k};
-            std::push_heap(heap, heap + m, weaker);
-            if (m == pricing_) thr = candBuf_[0].first;
-          } else {
-            std::pop_heap(heap, heap + m, weaker);
-            candBuf_[m - 1] = {r, k};
-            std::push_heap(heap, heap + m, weaker);
-            thr = candBuf_[0].first;
+      for (int pass = 0; pass < 2 && best < 0; ++pass) {
+        const double thr = pass == 0 ? std::min(-gtol, refreshRatio_ * lo) : -gtol;
+        if (pass == 1 && !(lo < thr)) break;
+        m = 0;
+        for (int c = 0; c < groups_; ++c) {
+          if (!(mu_[c] > 0)) continue;
+          const double th = capActive_[c] ? theta_[c] : 0.0;
+          const int k0 = c * blockSize_, k1 = k0 + blockSize_;
+          for (int k = k0; k < k1; ++k) {
+            const double r = g_[k] + th;
+            if (!(r < thr) || pos_[k] >= 0 || excluded_[k]) continue;
+            if (r < bestR) bestR = r, best = k;
+            if (m < pricing_) cand_[m++] = k;
+            if (m == pricing_ && bestR <= lo) break;  // list full and the global minimum found
           }
+          if (m == pricing_ && bestR <= lo) break;
         }
       }
       lastFullBest_ = bestR;
-      for (int i = 0; i < m; ++i) cand_[i] = candBuf_[i].second;
       nCand_ = m;
+      if (best >= 0) bestG = g_[best];
     }
     if (best >= 0) {
       if (n_ >= cap_) return SolverInfo::NoConvergence;  // support past setMaxSupport
@@ -595,6 +616,7 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
         ++excludedCount_;
         continue;
       }
+      gF_[n_ - 1] = bestG;
       entered = best;
       atOptimum = false;
       continue;
@@ -791,10 +813,11 @@ SolverInfo L1BallSolver::solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, d
   thetaOut_.setZero();
   rho_ = 0;
   nCand_ = 0;
+  gFreeValid_ = true;  // F is empty
   resetFreeSet();
   if (excludedCount_ > 0) std::fill(excluded_.begin(), excluded_.end(), 0);
   excludedCount_ = 0;
-  bool finite = inputFinite_ && q.allFinite() && std::isfinite(lambda);
+  bool finite = inputFinite_ && allFinite(q) && std::isfinite(lambda);
   for (int c = 0; c < groups_; ++c) finite = finite && !std::isnan(mu[c]);
   if (!finite) {
     x.setZero();
@@ -806,8 +829,15 @@ SolverInfo L1BallSolver::solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, d
   qnorm_ = qw_.lpNorm<Eigen::Infinity>();
   scaleSeen_ = 0;
 
+  if (qnorm_ == 0) {
+    // q = 0 (and no penalty): f = ½ αᵀQα ≥ 0 = f(0), so zero is the exact answer.
+    x.setZero();
+    certify(x, true, false);
+    return info_ = SolverInfo::Success;
+  }
   bool warmOk = false;
-  if (warm && x.allFinite()) {
+  if (warm && allFinite(x)) {
+    gFreeValid_ = false;
     warmOk = warmStart(x);
     if (!warmOk) resetFreeSet();
   }

@@ -14,8 +14,8 @@
 ///    (`"R.G"`: output R's response to light G), so a viewer shows layer `R` as an RGB image.
 ///    Tiles are a whole number of windows wide (e.g. 72 × 72 for w = 9).
 ///  - **coded** LTM: part `"codes"`, a DEEP tiled part at camera resolution with one sample per
-///    code term: `atom` (UINT), `dx`, `dy` (HALF, exact small integers), `row` (UINT, c S + s)
-///    and `weight` (FLOAT). Samples of a pixel are ordered by row, then by term, as in the
+///    code term: `atom` (HALF — exact integers — when K ≤ 2048, else UINT), `dx`, `dy` (HALF),
+///    `row` (UINT, c S + s) and `weight` (FLOAT). Samples of a pixel are ordered by row, then by term, as in the
 ///    CSR arrays of `Ltm::fromCodes`. Plus part `"dictionary"`: the K atoms as a FLOAT mosaic
 ///    (channel `"Y"`, a near-square grid of `w_d × w_d` blocks, atom k at grid cell
 ///    (k mod cols, k div cols)).
@@ -25,7 +25,8 @@
 ///    channels, atom window / count / shift and term count (coded), colorSpace (an OCIO name),
 ///    units, and every entry of `Ltm::metadata()` as `vitrail:meta:<key>` (int64 that fit in
 ///    32 bits → int, others → a decimal string named `vitrail:meta.int64:<key>`; double →
-///    double; string → string).
+///    double; string → string). Every part carries `vitrail:headerChecksum`, a hash of its
+///    `vitrail:` attributes and data window: editing them with another tool invalidates the file.
 ///
 /// Rules shared by every function here:
 ///  - Files are written atomically: to a temporary file in the destination's directory, flushed
@@ -140,6 +141,8 @@ namespace detail {
 /// Test hooks (not thread-safe; tests only). Fails the next saves after `bytes` bytes have been
 /// written (-1: never), as a full disk would.
 void setWriteFaultForTesting(std::int64_t bytes);
+/// Skips the `vitrail:headerChecksum` check, so that tests reach the consistency checks behind it.
+void setSkipHeaderChecksumForTesting(bool skip);
 /// Bytes read from disk by the last load/inspect on this thread.
 std::uint64_t bytesReadByLastLoad();
 }  // namespace detail

@@ -53,7 +53,8 @@ class Dictionary {
  public:
   Dictionary() = default;
 
-  /// Builds a dictionary from K×ν atoms (row-major, ν = window²), normalising each to unit mass.
+  /// Builds a dictionary from K×ν atoms (row-major, ν = window²), normalising each to unit mass
+  /// (atoms whose mass is already 1 to float precision are kept bit for bit).
   /// \throw InvalidArgument if `window` is not a positive odd number, the size is not a
   ///        positive multiple of ν, or an atom has a negative or non-finite weight or sums to 0
   ///        (the message names the atom index).

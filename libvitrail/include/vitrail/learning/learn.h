@@ -49,7 +49,7 @@ struct LearnOptions {
   int maxNonZeros = 0;         ///< cap on the non-zeros of a code (0 = none beyond ν)
   int batchSize = 1024;        ///< mini-batch size η (0, or ≥ the training size: full batch)
   int epochs = 10;             ///< most epochs (full batch: iterations)
-  double tolerance = 1e-3;     ///< stop when objective and mean ||α||₁ change by ≤ tolerance, relatively
+  double tolerance = 1e-2;     ///< stop when objective and mean ||α||₁ change by ≤ tolerance, relatively
   int sweeps = 1;              ///< block-coordinate sweeps per mini-batch
   int fullBatchSweeps = 30;    ///< most sweeps per full-batch iteration (stops earlier when settled)
   std::int64_t evaluationSize = 16384;  ///< vectors coded for the final report (0 = all)
@@ -89,8 +89,9 @@ double surrogateObjective(const Eigen::Ref<const Eigen::MatrixXd>& atoms, const 
 /// Options of `encode`.
 struct CodingOptions {
   double epsilon = 0.05;  ///< residual bound relative to each signal: ||b − αD|| ≤ ε ||b|| (0 = off)
-  int maxNonZeros = 0;    ///< cap on the non-zeros (0 = none)
+  int maxNonZeros = 0;    ///< cap on the non-zeros (0 = none beyond ν, the most a code can use)
   double lambda = 0;      ///< λ floor of the path (0 = none): the penalised problem at that λ
+  bool refit = false;     ///< refit the chosen support by non-negative least squares (undoes the l1 shrinkage)
   int threads = 0;
 };
 
@@ -104,7 +105,9 @@ struct CodingReport {
 
 /// Sparse-codes n signals (n × ν row-major) with the dictionary: the coding step of Algorithm 1
 /// (positive-Lasso homotopy) run on the atoms rescaled to unit l2 norm, the codes returned for
-/// the stored unit-mass atoms (n × K row-major float), so that signal ≈ codes · atoms.
+/// the stored unit-mass atoms (n × K row-major float), so that signal ≈ codes · atoms. With
+/// `refit`, the coefficients on the chosen support are refitted by non-negative least squares
+/// (a relaxed Lasso: same sparsity pattern or a subset, smaller residual, no longer min-l1).
 /// \throw InvalidArgument on an empty dictionary or bad options.
 std::vector<float> encode(const Dictionary& dict, const float* signals, std::int64_t count,
                           const CodingOptions& options = {}, CodingReport* report = nullptr);

@@ -16,12 +16,13 @@
 /// **μ, the l1 radius.** Atoms have unit mass, so \f$ \|\alpha\|_1 \f$ is the pixel's total
 /// transmittance \f$ \sum_m T[n, m] \f$ (DESIGN.md, Hints), which the data estimate. Rule
 /// `MuRule::Auto` (documented, truth-free): a first pass solves without a cap (μ = ∞, the
-/// dictionary's non-negative cone alone); the pixel's transmittance estimate is then the
-/// median of the first-pass masses over its 3×3 camera neighbourhood in the same channel
-/// (panes are piecewise constant, and the median rejects pixels the first pass over-fitted),
-/// and μ_n = `muScale` × that estimate; a second pass solves with these caps, warm-started.
-/// `MuRule::Fixed` uses `mu` everywhere, `MuRule::PerPixel` a caller's map, `MuRule::Unbounded`
-/// stops after the first pass.
+/// dictionary's non-negative cone alone); each row's mass m_n is its transmittance estimate.
+/// Masses above `muScale` × the 99th percentile of their channel are outliers (a fit that ran
+/// away on an ill-conditioned window); only those rows are solved again with μ_n equal to
+/// that bound. Measured on simulated slabs under Gaussian patterns, a cap that binds on
+/// ordinary pixels (even the true transmittance) only shrinks them and costs SNR, so the rule
+/// leaves them alone. `MuRule::Fixed` uses `mu` everywhere, `MuRule::PerPixel` a caller's map
+/// (e.g. from a floodlit frame), `MuRule::Unbounded` stops after the first pass.
 ///
 /// Outcomes go to the LTM's metadata (never NaN): `solver_failures`, `max_kkt_violation`,
 /// `mean_terms`, `mu_rule`, `shift`, `pixels_missing_frames`, plus warnings.
@@ -38,7 +39,7 @@ namespace vitrail {
 
 /// How eq. (10)'s l1 radius μ is chosen per pixel.
 enum class MuRule {
-  Auto,       ///< two passes: transmittance from an uncapped fit, 3×3 median, × muScale
+  Auto,       ///< uncapped fit; rows whose mass exceeds muScale × the channel's 99th percentile are capped there
   Fixed,      ///< `mu` for every pixel and channel
   PerPixel,   ///< `muMap`, (H_c, W_c, C)
   Unbounded,  ///< no cap (μ = ∞): the non-negative cone of the dictionary only
@@ -55,7 +56,7 @@ struct SparseRecoveryOptions {
   MuRule muRule = MuRule::Auto;
   double mu = 1.0;            ///< MuRule::Fixed
   Image muMap;                ///< MuRule::PerPixel, (H_c, W_c, C)
-  double muScale = 1.0;       ///< MuRule::Auto: μ = muScale × estimated transmittance
+  double muScale = 1.0;       ///< MuRule::Auto: the outlier bound is muScale × the 99th percentile
   int shift = 0;              ///< δ of eq. (11), in light pixels
   ShiftMode shiftMode = ShiftMode::Average;
   bool coupled = false;       ///< eq. (12)

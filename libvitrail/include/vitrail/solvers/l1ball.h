@@ -84,7 +84,6 @@
 #pragma once
 
 #include <Eigen/Core>
-#include <utility>
 #include <vector>
 
 #include "vitrail/solvers/status.h"
@@ -136,7 +135,7 @@ class L1BallSolver {
   /// Columns the factored mode keeps (default 0 = max(min(K, 128), maxSupport + 8)). Resizes now.
   L1BallSolver& setCacheColumns(int n);
   L1BallSolver& setRefreshRatio(double r) { refreshRatio_ = r; return *this; }
-  /// Length of the pricing list (default 48): the most negative reduced gradients of the last
+  /// Length of the pricing list (default 24): the most negative reduced gradients of the last
   /// full pricing, re-priced in O(length·|F|) before a full O(K·|F|) pass is made. Resizes now.
   L1BallSolver& setPricingCandidates(int n);
   /// FISTA iterations of the fallback (default 2000; 0 disables the fallback).
@@ -217,8 +216,8 @@ class L1BallSolver {
   Eigen::MatrixXd schur_;                // groups × groups
   std::vector<int> idx_, pos_, activeCaps_, cand_, cand2_;
   std::vector<const double*> colPtr_;          // columns of F, refreshed at each pricing
-  std::vector<std::pair<double, int>> candBuf_;  // full pricing: (reduced gradient, index)
-  int nCand_ = 0, pricing_ = 48;
+  int nCand_ = 0, pricing_ = 24;
+  bool gFreeValid_ = true;
   double lastFullBest_ = 0, refreshRatio_ = 0.3;
   std::vector<char> excluded_, capActive_;
   Eigen::VectorXd gF_, d_, h_, qw_, g_, mu_, muIn_, theta_, thetaStep_, thetaOut_, sums_, dsums_, sRhs_, gmin_, gmax_;

@@ -8,6 +8,7 @@
 /// Nothing here allocates, so the per-pixel solves that use them allocate nothing either.
 #pragma once
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
@@ -61,6 +62,29 @@ inline void cholDeleteVariable(double* L, int k, int lda, int p) {
       ci[t] = cs * x + sn * y;
       cn[t] = -sn * x + cs * y;
     }
+  }
+}
+
+/// Solves \f$ L L^\top z = r \f$ in place (r becomes z), L from `cholAppendRow` / `dense.h`. Same
+/// sweeps as `dense::choleskySolveInPlace`, with the inner loops (an axpy forward, a dot
+/// product backward) handed to Eigen, which vectorises both: the active-set method solves
+/// with its factor two or more times per step.
+inline void cholSolve(const double* L, int k, int lda, double* r) {
+  using Vec = Eigen::Map<Eigen::VectorXd>;
+  using CVec = Eigen::Map<const Eigen::VectorXd>;
+  for (int j = 0; j < k; ++j) {
+    const double* cj = L + std::size_t(j) * lda;
+    const double zj = r[j] / cj[j];
+    r[j] = zj;
+    const int len = k - j - 1;
+    if (len > 0) Vec(r + j + 1, len) -= zj * CVec(cj + j + 1, len);
+  }
+  for (int j = k - 1; j >= 0; --j) {
+    const double* cj = L + std::size_t(j) * lda;
+    const int len = k - j - 1;
+    double acc = r[j];
+    if (len > 0) acc -= CVec(cj + j + 1, len).dot(CVec(r + j + 1, len));
+    r[j] = acc / cj[j];
   }
 }
 
