@@ -62,9 +62,10 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
           opt.muMap = Image(mv.height, mv.width, mv.channels);
           std::copy(mv.data, mv.data + mv.count(), opt.muMap.data());
         }
-        if (shiftMode == "average") opt.shiftMode = ShiftMode::Average;
+        if (shiftMode == "auto") opt.shiftMode = ShiftMode::Auto;
+        else if (shiftMode == "average") opt.shiftMode = ShiftMode::Average;
         else if (shiftMode == "joint") opt.shiftMode = ShiftMode::Joint;
-        else throw py::value_error("recover_sparse: shift_mode must be 'average' or 'joint', got '" + shiftMode + "'");
+        else throw py::value_error("recover_sparse: shift_mode must be 'auto', 'average' or 'joint', got '" + shiftMode + "'");
         opt.shift = shift;
         opt.coupled = coupled;
         opt.muScale = muScale;
@@ -85,7 +86,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
         return out;
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::arg("dictionary"), py::arg("mu") = "auto",
-      py::arg("shift") = 0, py::kw_only(), py::arg("shift_mode") = "average", py::arg("coupled") = false,
+      py::arg("shift") = 0, py::kw_only(), py::arg("shift_mode") = "auto", py::arg("coupled") = false,
       py::arg("mu_scale") = 1.0, py::arg("threads") = 0, py::arg("tolerance") = 1e-8, py::arg("warm_start") = true,
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
@@ -93,7 +94,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
 mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an
 (H_c, W_c, C) array, or 'unbounded'/None. shift: delta of eq. (11) (translations in
 [-delta, delta]^2), combined by 'average' (the Appendix) or 'joint' (one solve over all
-translated atoms). coupled: eq. (12), three codes per output channel over the RGB window.)doc");
+translated atoms); 'auto' takes joint when P > nu, else average. coupled: eq. (12), three codes per output channel over the RGB window.)doc");
 }
 
 }  // namespace vitrail::python

@@ -108,7 +108,7 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
 
 
 def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: int = 0, *,
-                   shift_mode: str = "average", coupled: bool = False, mu_scale: float = 1.0,
+                   shift_mode: str = "auto", coupled: bool = False, mu_scale: float = 1.0,
                    threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
@@ -126,7 +126,9 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         the channel's 99th percentile are solved again capped at that bound.
     shift : int
         delta of eq. (11): translated windows in [-delta, delta]^2, combined by ``shift_mode``
-        "average" (the paper's Appendix) or "joint" (one solve over all translated atoms).
+        "average" (the paper's Appendix) or "joint" (one solve over all translated atoms);
+        "auto" (default) takes joint when P > nu — the enlarged cone represents the glass far
+        better but only well-determined data can choose among its atoms — else average.
     coupled : bool
         Eq. (12): three codes per output channel over the stacked RGB window; better
         conditioned under natural light whose channels differ, at the cost of colour in the

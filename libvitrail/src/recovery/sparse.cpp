@@ -123,11 +123,13 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
 
   const LightSeries light(L, "recover_sparse");
   const WindowGroups groups(g);
-  const std::vector<SolveConfig> configs = makeConfigs(dict, opt.shift, opt.shiftMode);
+  const ShiftMode shiftMode =
+      opt.shiftMode != ShiftMode::Auto ? opt.shiftMode : (P > g.nu() ? ShiftMode::Joint : ShiftMode::Average);
+  const std::vector<SolveConfig> configs = makeConfigs(dict, opt.shift, shiftMode);
   const int R = int(configs.size());
   const int wsw = configs.front().width, nus = wsw * wsw;
   const int Ks = int(configs.front().design.rows());
-  const double termScale = opt.shiftMode == ShiftMode::Average ? 1.0 / R : 1.0;
+  const double termScale = shiftMode == ShiftMode::Average ? 1.0 / R : 1.0;
   const BandGeometry outGeometry = g.withWindow(dict.window() + 2 * opt.shift);
   const std::int64_t N = g.cameraPixels();
   const int Wc = g.camera().width;
@@ -330,7 +332,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const char* method = opt.coupled ? "eq12-coupled" : (opt.shift == 0 ? "eq10-l1ball" : "eq11-shifted");
   md["method"] = std::string(method);
   md["shift"] = std::int64_t(opt.shift);
-  md["shift_mode"] = std::string(opt.shiftMode == ShiftMode::Average ? "average" : "joint");
+  md["shift_mode"] = std::string(shiftMode == ShiftMode::Average ? "average" : "joint");
   const char* rule = opt.muRule == MuRule::Auto      ? "auto-first-fit-mass-capped-at-p99"
                      : opt.muRule == MuRule::Fixed   ? "fixed"
                      : opt.muRule == MuRule::PerPixel ? "per-pixel"
