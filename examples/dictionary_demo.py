@@ -68,7 +68,8 @@ def main(argv=None):
                                  epsilon=0.01, seed=0)
     learn_s = time.perf_counter() - t0
     vitrail.save_dictionary_exr(D, os.path.join(args.out, "dictionary.exr"))
-    plt.imsave(os.path.join(args.out, "atoms_montage.png"), montage(D.atoms), cmap="magma")
+    big = np.kron(montage(D.atoms), np.ones((6, 6), np.float32))  # nearest-neighbour zoom: cells stay crisp
+    plt.imsave(os.path.join(args.out, "atoms_montage.png"), big, cmap="magma")
     print(f"      {learn_s:.1f} s; atoms montage written")
 
     print("[2/3] SNR of T against P, eq. (7) and eq. (10)")
