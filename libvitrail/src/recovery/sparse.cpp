@@ -123,8 +123,14 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
 
   const LightSeries light(L, "recover_sparse");
   const WindowGroups groups(g);
-  const ShiftMode shiftMode =
-      opt.shiftMode != ShiftMode::Auto ? opt.shiftMode : (P > g.nu() ? ShiftMode::Joint : ShiftMode::Average);
+  // Auto: the joint cone needs data that out-number the material's support cells (v², from
+  // the dictionary's provenance; ν/2 when unknown) to choose among translated atoms.
+  int supportCells = g.nu() / 2;
+  if (auto it = dict.metadata().find("support"); it != dict.metadata().end())
+    if (const auto* v = std::get_if<std::int64_t>(&it->second); v && *v >= 1 && *v <= dict.window())
+      supportCells = int(*v * *v);
+  const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode
+                              : (P > supportCells ? ShiftMode::Joint : ShiftMode::Average);
   const std::vector<SolveConfig> configs = makeConfigs(dict, opt.shift, shiftMode);
   const int R = int(configs.size());
   const int wsw = configs.front().width, nus = wsw * wsw;
@@ -333,6 +339,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["method"] = std::string(method);
   md["shift"] = std::int64_t(opt.shift);
   md["shift_mode"] = std::string(shiftMode == ShiftMode::Average ? "average" : "joint");
+  md["support_cells"] = std::int64_t(supportCells);
   const char* rule = opt.muRule == MuRule::Auto      ? "auto-first-fit-mass-capped-at-p99"
                      : opt.muRule == MuRule::Fixed   ? "fixed"
                      : opt.muRule == MuRule::PerPixel ? "per-pixel"

@@ -361,22 +361,39 @@ void L1BallSolver::resetFreeSet() {
 }
 
 bool L1BallSolver::newtonStep(const Eigen::Ref<const Eigen::VectorXd>& x) {
-  // Subproblem on (F, A) as a step d from x: Q_FF d + E θ = −g_F, Eᵀ d = μ_A − Eᵀ x_F. With
-  // H = Q_FF + ρ E Eᵀ: H d = −g_F + ρ E r − E θ (r = μ_A − Eᵀx_F), and θ from the Schur
-  // complement (Eᵀ H⁻¹ E) θ = Eᵀ H⁻¹ (−g_F + ρ E r) − r.
+  // Subproblem on (F, A) as a step d from x: Q_FF d + E θ = −g_F, Eᵀ d = r (r = μ_A − Eᵀx_F,
+  // rounding-sized). With H = Q_FF + ρ E Eᵀ and θ = θ₀ + δθ:
+  //   H d = b − E δθ,  b = −g_F − E θ₀ + ρ E r,  (Eᵀ H⁻¹ E) δθ = Eᵀ H⁻¹ b − r.
+  // θ₀ (the block's mean of −g_F) matters: where the cap dominates (|g_F| ≫ ‖Q_FF‖‖x‖, e.g.
+  // tiny Q against q) H⁻¹(−g_F) and H⁻¹Eθ are huge and nearly equal, and their difference d
+  // would lose all its digits; with θ₀ taken out first, b is the small remainder.
   const int n = n_;
   double* L = chol_.data();
   sums_.setZero();
-  for (int i = 0; i < n; ++i) sums_[groupOf(idx_[i])] += x[idx_[i]];
+  dsums_.setZero();  // Σ g_F per block, then θ₀
   int m = 0;
   for (int c = 0; c < groups_; ++c)
     if (capActive_[c]) activeCaps_[m++] = c;
   for (int i = 0; i < n; ++i) {
     const int c = groupOf(idx_[i]);
-    d_[i] = -gF_[i] + (capActive_[c] ? rho_ * (mu_[c] - sums_[c]) : 0.0);
+    sums_[c] += x[idx_[i]];
+    dsums_[c] += gF_[i];
+  }
+  for (int c = 0; c < groups_; ++c) {
+    if (!capActive_[c]) {
+      dsums_[c] = 0;
+      continue;
+    }
+    int cnt = 0;
+    for (int i = 0; i < n; ++i) cnt += groupOf(idx_[i]) == c;
+    dsums_[c] = cnt > 0 ? -dsums_[c] / cnt : 0.0;
+  }
+  for (int i = 0; i < n; ++i) {
+    const int c = groupOf(idx_[i]);
+    d_[i] = capActive_[c] ? -gF_[i] - dsums_[c] + rho_ * (mu_[c] - sums_[c]) : -gF_[i];
   }
   detail::cholSolve(L, n, cap_, d_.data());
-  thetaStep_.setZero();
+  thetaStep_ = dsums_;
   if (m > 0) {
     for (int a = 0; a < m; ++a) {
       double* za = z_.data() + std::size_t(a) * cap_;
@@ -400,10 +417,10 @@ bool L1BallSolver::newtonStep(const Eigen::Ref<const Eigen::VectorXd>& x) {
     if (!dense::choleskyInPlace(schur_.data(), m, groups_)) return false;
     dense::choleskySolveInPlace(schur_.data(), m, groups_, sRhs_.data());
     for (int a = 0; a < m; ++a) {
-      const double th = sRhs_[a];
-      thetaStep_[activeCaps_[a]] = th;
+      const double dth = sRhs_[a];
+      thetaStep_[activeCaps_[a]] += dth;
       const double* za = z_.data() + std::size_t(a) * cap_;
-      for (int i = 0; i < n; ++i) d_[i] -= th * za[i];
+      for (int i = 0; i < n; ++i) d_[i] -= dth * za[i];
     }
   }
   for (int i = 0; i < n; ++i)
@@ -549,7 +566,10 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
       if (capActive_[c] && theta_[c] < worst) worst = theta_[c], drop = c;
     if (drop >= 0) {
       capActive_[drop] = 0;  // the cap pulls the wrong way: let the block's sum fall
-      if (!refactor()) return SolverInfo::NumericalIssue;
+      if (!refactor()) {
+        const int st = degenerateDrop(drop, x);
+        if (st < 0) return SolverInfo::NumericalIssue;
+      }
       atOptimum = false;
       continue;
     }
@@ -612,8 +632,14 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
     if (best >= 0) {
       if (n_ >= cap_) return SolverInfo::NoConvergence;  // support past setMaxSupport
       if (!appendFree(best)) {
-        excluded_[best] = 1;
-        ++excludedCount_;
+        // Numerically dependent on F: exchange it for a free variable if f can still fall.
+        const int ex = exchange(best, x);
+        if (ex < 0) return SolverInfo::NumericalIssue;
+        if (ex != 1) {
+          excluded_[best] = 1;
+          ++excludedCount_;
+        }
+        if (ex > 0) atOptimum = false;  // x moved: re-optimise on the new F
         continue;
       }
       gF_[n_ - 1] = bestG;
@@ -632,6 +658,115 @@ SolverInfo L1BallSolver::activeSet(Eigen::Ref<Eigen::VectorXd> x, bool warm) {
     ++refinements;
     atOptimum = false;
   }
+}
+
+int L1BallSolver::degenerateDrop(int g, Eigen::Ref<Eigen::VectorXd> x) {
+  // Without cap g the subproblem on F is singular: Q_FF has a null vector v with Σ_{F∩g} v ≠ 0
+  // (with the cap, H was fine). Along v, f is linear with slope −θ_g Σ_{F∩g} v; with θ_g < 0,
+  // lowering the block's sum lowers f without bound within F. v = −H⁻¹e_g (H with the cap:
+  // H v = Q_FF v + ρ E Eᵀv = −e_g is solved by the null vector scaled to Eᵀv = −e_g). Follow
+  // it to the first free variable reaching zero (or a slack cap filling), remove that one,
+  // and the cap-less factor is regular again. Returns 0 on success, −1 on failure.
+  capActive_[g] = 1;
+  if (!refactor()) return -1;
+  for (int i = 0; i < n_; ++i) h_[i] = groupOf(idx_[i]) == g ? 1.0 : 0.0;
+  detail::cholSolve(chol_.data(), n_, cap_, h_.data());
+  double slope = 0;
+  for (int i = 0; i < n_; ++i) h_[i] = -h_[i], slope += gF_[i] * h_[i];
+  if (!(slope < 0)) return -1;
+  sums_.setZero();
+  dsums_.setZero();
+  for (int i = 0; i < n_; ++i) {
+    sums_[groupOf(idx_[i])] += x[idx_[i]];
+    dsums_[groupOf(idx_[i])] += h_[i];
+  }
+  double t = kInf;
+  int blockVar = -1;
+  for (int i = 0; i < n_; ++i)
+    if (h_[i] < 0) {
+      const double ti = x[idx_[i]] / -h_[i];
+      if (ti < t) t = ti, blockVar = i;
+    }
+  int blockCap = -1;
+  for (int c = 0; c < groups_; ++c)
+    if (c != g && !capActive_[c] && std::isfinite(mu_[c]) && dsums_[c] > 0) {
+      const double tc = std::max(0.0, mu_[c] - sums_[c]) / dsums_[c];
+      if (tc < t) t = tc, blockCap = c, blockVar = -1;
+    }
+  if (!std::isfinite(t)) return -1;
+  for (int i = 0; i < n_; ++i) {
+    const double now = x[idx_[i]] + t * h_[i];
+    x[idx_[i]] = (i == blockVar || now <= 1e-14 * x[idx_[i]]) ? 0.0 : now;
+  }
+  for (int i = n_ - 1; i >= 0; --i)
+    if (!(x[idx_[i]] > 0)) {
+      x[idx_[i]] = 0;
+      removeFree(i);
+    }
+  capActive_[g] = 0;
+  if (blockCap >= 0) capActive_[blockCap] = 1;
+  gFreeValid_ = false;
+  return refactor() ? 0 : -1;
+}
+
+int L1BallSolver::exchange(int k, Eigen::Ref<Eigen::VectorXd> x) {
+  // k's column is (numerically) in the span of F's: with c = H⁻¹ h_k, the direction
+  // d = e_k − Σ_F c_i e_i has Q d ≈ 0 and keeps the active caps (Eᵀd ≈ 0), so f is linear
+  // along it with slope g_k + θ_{g(k)} < 0 (k's reduced gradient). Move until a free variable
+  // reaches zero (or a slack cap fills) and swap it for k, as the simplex method exchanges a
+  // basis column: the span, hence the factor's conditioning, is kept. Without this, k would
+  // only be skipped and its (rounding-sized, but negative) reduced gradient would stay.
+  // Returns 1 after the exchange, 0 when no move is possible (x unchanged), 2 when x moved but
+  // k could not join after all, −1 when a refactorisation failed.
+  if (n_ == 0) return 0;
+  detail::cholSolveBackward(chol_.data(), n_, cap_, h_.data());  // h_ = L⁻¹h_k from appendFree
+  const double* c = h_.data();
+  const int gk = groupOf(k);
+  sums_.setZero();
+  dsums_.setZero();
+  for (int i = 0; i < n_; ++i) {
+    sums_[groupOf(idx_[i])] += x[idx_[i]];
+    dsums_[groupOf(idx_[i])] -= c[i];
+  }
+  dsums_[gk] += 1;
+  double t = kInf;
+  int blockVar = -1, blockCap = -1;
+  for (int i = 0; i < n_; ++i)
+    if (c[i] > 0) {
+      const double ti = x[idx_[i]] / c[i];
+      if (ti < t) t = ti, blockVar = i;
+    }
+  for (int g = 0; g < groups_; ++g)
+    if (!capActive_[g] && std::isfinite(mu_[g]) && dsums_[g] > 0) {
+      const double tg = std::max(0.0, mu_[g] - sums_[g]) / dsums_[g];
+      if (tg < t) t = tg, blockCap = g, blockVar = -1;
+    }
+  if (!(t > 0) || !std::isfinite(t) || !std::isfinite(c[0])) return 0;
+  for (int i = 0; i < n_; ++i) {
+    const double now = x[idx_[i]] - t * c[i];
+    x[idx_[i]] = (i == blockVar || now <= 1e-14 * x[idx_[i]]) ? 0.0 : now;
+  }
+  x[k] = t;
+  for (int i = n_ - 1; i >= 0; --i)
+    if (!(x[idx_[i]] > 0)) {
+      x[idx_[i]] = 0;
+      removeFree(i);
+    }
+  if (blockCap >= 0) {
+    capActive_[blockCap] = 1;
+    if (rho_ == 0) setRho();
+    if (!refactor()) return -1;
+  }
+  gFreeValid_ = false;
+  if (excludedCount_ > 0) {
+    std::fill(excluded_.begin(), excluded_.end(), 0);
+    excludedCount_ = 0;
+  }
+  if (n_ < cap_ && appendFree(k)) return 1;
+  // Still dependent (rounding): leave k out. x stays feasible (dropping x_k only lowers the
+  // block sums), and the next Newton step re-optimises on F.
+  x[k] = 0;
+  return 2;
 }
 
 // ---------------------------------------------------------------------------------------------

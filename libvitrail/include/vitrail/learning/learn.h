@@ -24,11 +24,16 @@
 /// with their forgetting weight β_t = (θ + 1 − η)/(θ + 1) (θ = tη for t < η, η² + t − η after; η
 /// the batch size, t the batch count) and the atoms get `sweeps` block-coordinate sweeps.
 /// Stopping: after an epoch in which neither the objective nor the mean ||α||₁ changed by more
-/// than `tolerance` relatively, or after `epochs` epochs. Initialisation: K distinct random training vectors (seeded). Between epochs,
-/// atoms no code used and near-duplicate atoms (cosine > 0.995) are re-seeded with the training
-/// vectors that were represented worst. At the end the atoms are rescaled to unit mass.
-/// Coding is parallel over the batch (`parallelFor`), one solver per thread, no allocation per
-/// vector.
+/// than `tolerance` relatively, or after `epochs` epochs (on pooled LTFs the quality saturates
+/// within a few epochs: most of it comes in the first). Initialisation: K distinct random
+/// training vectors (seeded). Between epochs, atoms no code used and near-duplicate atoms
+/// (cosine > 0.995) are re-seeded with the training vectors that were represented worst. At the
+/// end the atoms are rescaled to unit mass. Coding is parallel over the batch (`parallelFor`),
+/// one solver per thread sharing Q, no allocation per vector.
+///
+/// Cost: per vector, O(K ν) for q = D b plus O(K s) per path step (s non-zeros); per mini-batch,
+/// O(K² ν) for the sweep and for Q. K = 1024 from 1.9M pooled vectors took 6 min an epoch on the
+/// 2-core development machine (loaded); 300k vectors reach the same SNR.
 #pragma once
 
 #include <Eigen/Core>

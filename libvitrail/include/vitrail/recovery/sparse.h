@@ -11,8 +11,10 @@
 ///    — or, `ShiftMode::Joint`, one solve over all atoms at all translations at once. The
 ///    joint cone (R K atoms) represents the glass far better (measured on simulated slabs at
 ///    P = 105, 1% noise, K = 256: 41.8 dB joint, 26.6 dB averaged, 31.9 dB without shifts, eq. (7)
-///    40.8 dB) but only well-determined data can choose among its atoms (P = 25: 19.2 dB joint,
-///    24.0 dB averaged). `ShiftMode::Auto` (default) therefore takes Joint when P > ν and the
+///    40.8 dB) but only data that out-number the material's support can choose among its atoms
+///    (48² slab, support 6×6: P = 25: 19.2 dB joint vs 24.0 averaged; P = 35: 30.3 vs ~23;
+///    P = 45: 36.1 vs 23.5). `ShiftMode::Auto` (default) therefore takes Joint when P exceeds
+///    the support's cells v² (the dictionary's `support` provenance; ν/2 if absent) and the
 ///    Appendix's average otherwise;
 ///  - eq. (12), `coupled`: under spectrally uniform natural light each output channel reads
 ///    all three light channels, \f$ \tau_n = [\alpha_{n1} D\ \alpha_{n2} D\ \alpha_{n3} D] \f$ over
@@ -52,7 +54,7 @@ enum class MuRule {
 
 /// How eq. (11) combines translated windows.
 enum class ShiftMode {
-  Auto,     ///< Joint when P > ν (the data can pick among translated atoms), else Average
+  Auto,     ///< Joint when P > v² (the material's support cells), else Average
   Average,  ///< the paper's Appendix: one solve per translation, rows averaged
   Joint,    ///< one solve over every atom at every translation (the enlarged window)
 };

@@ -181,6 +181,8 @@ class L1BallSolver {
   const double* column(int k);
   void formColumn(int k, double* out);
   bool appendFree(int k);
+  int exchange(int k, Eigen::Ref<Eigen::VectorXd> x);
+  int degenerateDrop(int g, Eigen::Ref<Eigen::VectorXd> x);
   void removeFree(int p);
   bool refactor();
   void freeGradient(const Eigen::Ref<const Eigen::VectorXd>& x);

@@ -88,6 +88,19 @@ inline void cholSolve(const double* L, int k, int lda, double* r) {
   }
 }
 
+/// Solves \f$ L^\top z = r \f$ in place (the backward half of `cholSolve`): after a failed
+/// `cholAppendRow`, h holds \f$ L^{-1} H_{F,j} \f$ and this turns it into \f$ H_{FF}^{-1} H_{F,j} \f$.
+inline void cholSolveBackward(const double* L, int k, int lda, double* r) {
+  using CVec = Eigen::Map<const Eigen::VectorXd>;
+  for (int j = k - 1; j >= 0; --j) {
+    const double* cj = L + std::size_t(j) * lda;
+    const int len = k - j - 1;
+    double acc = r[j];
+    if (len > 0) acc -= CVec(cj + j + 1, len).dot(CVec(r + j + 1, len));
+    r[j] = acc / cj[j];
+  }
+}
+
 /// Euclidean projection of v (length n) onto \f$ \{x \ge 0,\ \sum_i x_i \le \mu\} \f$ (μ ≥ 0,
 /// +∞ allowed), written to x (may alias v). `buf` is scratch of length n. If clipping at zero
 /// already satisfies the cap, that is the projection; otherwise the cap binds and
