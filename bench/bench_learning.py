@@ -134,9 +134,11 @@ def main(argv=None):
     for L in [int(s) for s in args.sparsity.split(",") if s]:
         row = {"L": L}
         for name, d in (("ours", ours), ("spams", spams_dict)):
-            codes = d.encode(X, epsilon=0.0, max_nonzeros=L, threads=threads)
-            row[f"{name}_snr"] = snr_db(Xr, Xr - codes @ d.atoms.reshape(len(d), nu))
-            row[f"{name}_nnz"] = float(np.mean(np.count_nonzero(codes, axis=1)))
+            for refit in (False, True):
+                codes = d.encode(X, epsilon=0.0, max_nonzeros=L, refit=refit, threads=threads)
+                key = name + ("_refit" if refit else "")
+                row[f"{key}_snr"] = snr_db(Xr, Xr - codes @ d.atoms.reshape(len(d), nu))
+                row[f"{key}_nnz"] = float(np.mean(np.count_nonzero(codes, axis=1)))
         A = spams.lasso(Xf, D=np.asfortranarray(Ds), L=L, lambda1=1e-12, mode=2, pos=True, numThreads=threads)
         row["spams_lasso_snr"] = snr_db(Xf, Xf - Ds @ A.toarray())
         row["spams_lasso_nnz"] = A.nnz / n
@@ -148,15 +150,21 @@ def main(argv=None):
         at_eps[f"{name}_nnz"] = float(np.mean(np.count_nonzero(codes, axis=1)))
 
     print(f"\ntraining time: ours {t_ours:.2f} s, spams.trainDL {t_spams:.2f} s "
-          f"({iters} mini-batches of {args.batch} each)  ratio ours/spams = {t_ours / t_spams:.2f}")
-    print("\nrepresentation SNR of the training set at equal sparsity (dB; same coder for both):")
-    print(f"{'L':>3} {'ours':>8} {'spams':>8} {'diff':>7} {'spams+lasso':>12}   mean nnz ours/spams/spams-lasso")
+          f"({iters} mini-batches of {args.batch} each)  ratio ours/spams = {t_ours / t_spams:.3f}")
+    print("\nrepresentation SNR (dB) of the training set at equal sparsity: every code has at most L non-zeros")
+    print("  lasso: both dictionaries coded by our positive-Lasso homotopy (stopped at L non-zeros)")
+    print("  +refit: the same supports refitted by NNLS (shrinkage undone)")
+    print("  spams-own: SPAMS's dictionary coded by spams.lasso (LARS, pos=True, L)")
+    print(f"{'L':>3} | {'ours':>7} {'spams':>7} {'diff':>6} | {'ours+r':>7} {'spams+r':>7} {'diff':>6} | "
+          f"{'spams-own':>9} | mean nnz ours/spams/spams-own")
     for r in rows:
-        print(f"{r['L']:>3} {r['ours_snr']:>8.2f} {r['spams_snr']:>8.2f} {r['ours_snr'] - r['spams_snr']:>+7.2f} "
-              f"{r['spams_lasso_snr']:>12.2f}   {r['ours_nnz']:.2f}/{r['spams_nnz']:.2f}/{r['spams_lasso_nnz']:.2f}")
-    print(f"\nat epsilon={args.epsilon}: ours {at_eps['ours_snr']:.2f} dB with {at_eps['ours_nnz']:.2f} nnz, "
-          f"spams {at_eps['spams_snr']:.2f} dB with {at_eps['spams_nnz']:.2f} nnz "
-          f"(fewer non-zeros for the same bound is better)")
+        print(f"{r['L']:>3} | {r['ours_snr']:>7.2f} {r['spams_snr']:>7.2f} {r['ours_snr'] - r['spams_snr']:>+6.2f} | "
+              f"{r['ours_refit_snr']:>7.2f} {r['spams_refit_snr']:>7.2f} "
+              f"{r['ours_refit_snr'] - r['spams_refit_snr']:>+6.2f} | {r['spams_lasso_snr']:>9.2f} | "
+              f"{r['ours_nnz']:.2f}/{r['spams_nnz']:.2f}/{r['spams_lasso_nnz']:.2f}")
+    print(f"\nat epsilon={args.epsilon} (no cap): ours {at_eps['ours_snr']:.2f} dB with {at_eps['ours_nnz']:.2f} "
+          f"non-zeros per code, spams {at_eps['spams_snr']:.2f} dB with {at_eps['spams_nnz']:.2f} "
+          f"(the same bound met with fewer non-zeros is better)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "n": n, "support": support, "source": source, "t_ours": t_ours,

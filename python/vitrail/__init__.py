@@ -11,9 +11,15 @@ illuminations ``(P, H_l, W_l, C)``, images ``(H, W, C)``; row 0 is the top of th
 """
 from __future__ import annotations
 
+import os as _os
 import warnings as _warnings
 
-from . import _vitrail
+# Idle OpenMP threads sleep instead of spinning: the parallel loops here are coarse, and
+# spinning threads starve everything else on a busy machine or inside Blender (measured:
+# a learning run took 13.1 s spinning, 7.3 s passive, on a loaded 2-core machine).
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from . import _vitrail  # noqa: E402
 from ._vitrail import (  # noqa: F401  (re-exported API)
     BandGeometry,
     Cancelled,

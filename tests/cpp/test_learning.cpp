@@ -25,17 +25,21 @@
 
 using namespace vitrail;
 
-// ---- counting heap allocations of this thread (malloc interposition; weak so that another
-// test file may bring its own) ----
+// ---- counting heap allocations of this thread: malloc interposition (Eigen allocates through
+// malloc, not operator new). Weak, so that another test file may bring its own; the test checks
+// that this one is the active one and skips otherwise. Not under sanitizers (they interpose
+// malloc themselves). ----
 namespace {
 thread_local bool tCounting = false;
 thread_local long tAllocations = 0;
 }  // namespace
+#if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 extern "C" void* __libc_malloc(std::size_t);
 extern "C" __attribute__((weak)) void* malloc(std::size_t n) {
   if (tCounting) ++tAllocations;
   return __libc_malloc(n);
 }
+#endif
 
 namespace {
 
@@ -261,7 +265,8 @@ TEST(Homotopy, SolveAllocatesNothing) {
     AllocationCounter probe;
     volatile void* p = std::malloc(16);
     std::free((void*)p);
-    if (probe.count() == 0) GTEST_SKIP() << "malloc interposition not active in this build";
+    if (probe.count() == 0)
+      GTEST_SKIP() << "this file's malloc counter is not the active one (another test file's or a sanitizer's is)";
   }
   std::mt19937 rng(7);
   const Eigen::MatrixXd D = randomAtoms(81, 300, rng, 0.2);
