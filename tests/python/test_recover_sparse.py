@@ -121,3 +121,18 @@ def test_progress_and_cancel(material):
     assert seen and seen[-1] == 1.0 and all(a <= b for a, b in zip(seen, seen[1:]))
     with pytest.raises(vitrail.Cancelled):
         vitrail.recover_sparse(Y, L, g, D, progress=lambda f: False)
+
+
+def test_joint_translations_beat_averaging_when_well_determined(material):
+    """Eq. (11) both ways on the same well-determined data (P > support cells): the joint cone
+    of translated atoms represents the glass better than the Appendix's average."""
+    g, target, D = material
+    small = vitrail.BandGeometry(camera_size=(12, 12), light_size=(16, 16), window=9,
+                                 affine=(0.5, 0, 1.0, 0, 0.5, 1.0))  # the crop [2:14] of the 32x32 map
+    sub = vitrail.Ltm.from_band(np.ascontiguousarray(target.ltm.band()[2:14, 2:14]), small)
+    L = sim.patterns("gaussian", 100, light_size=(16, 16), channels=1, seed=30)
+    Y = sim.observe(sub, L, noise=0.01, seed=31)
+    joint = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="joint")
+    avg = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="average")
+    assert joint.metadata["shift_mode"] == "joint" and avg.metadata["shift_mode"] == "average"
+    assert vitrail.snr(sub, joint) > vitrail.snr(sub, avg) + 3
