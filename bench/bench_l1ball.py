@@ -19,13 +19,19 @@ violation. Usage: bench/bench_l1ball.py [--quick]
 """
 from __future__ import annotations
 
-import argparse
-import sys
-import time
+import os
 
-import numpy as np
+# Single-threaded BLAS: numpy's idle OpenBLAS threads spin and steal the core being timed.
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
-import vitrail
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import vitrail  # noqa: E402
 
 try:
     import spams
@@ -64,15 +70,26 @@ def light(P, kind, rng):
     return np.abs(modes.T @ w) + 0.01 * rng.random((NU, P))
 
 
-def pixels(D, Ln, n, rng, s_true=(3, 8)):
-    """n observations y (P, n) from sparse codes, and mu per pixel."""
+def pixels(D, Ln, n, rng, s_true=(3, 8), coherent=True):
+    """n observations y (P, n) from sparse codes, and mu per pixel. Coherent: neighbouring
+    pixels (one window's) share a base support, weights jittered by 30%, one atom swapped
+    with probability 0.2, as in a real window; otherwise independent random codes."""
     K = D.shape[0]
     Y = np.empty((Ln.shape[1], n))
     mus = np.empty(n)
+    s = rng.integers(s_true[0], s_true[1] + 1)
+    base = rng.choice(K, s, replace=False)
+    wbase = rng.uniform(0.1, 1.0, s)
     for j in range(n):
-        s = rng.integers(s_true[0], s_true[1] + 1)
+        if not coherent:
+            s = rng.integers(s_true[0], s_true[1] + 1)
+            base = rng.choice(K, s, replace=False)
+            wbase = rng.uniform(0.1, 1.0, s)
+        supp = base.copy()
+        if coherent and rng.random() < 0.2:
+            supp[rng.integers(s)] = rng.integers(K)
         a = np.zeros(K)
-        a[rng.choice(K, s, replace=False)] = rng.uniform(0.1, 1.0, s)
+        a[supp] = wbase * rng.uniform(0.7, 1.3, s)
         y = (a @ D) @ Ln
         Y[:, j] = y * (1 + 0.01 * rng.standard_normal(y.shape))
         mus[j] = 1.1 * a.sum()
@@ -90,95 +107,100 @@ def spams_solve(Y, Q, q, mu):
 
 
 def timed(fn, repeat=3):
+    """Best thread CPU time of `repeat` runs (CPU time, not wall: these machines are shared)."""
     best, out = np.inf, None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.thread_time() - t0)
     return best, out
 
 
-def compare(name, f_ours, f_ref):
-    """One line of objective comparison: ref - ours relative to |ours| (>0: ours better)."""
+def versus(f_ours, f_ref, a_ref, mu):
+    """(#ref worse by >1e-6 relative, #ref better by >1e-6, #ref outside the ball, median rel diff)."""
     rel = (f_ref - f_ours) / np.maximum(np.abs(f_ours), 1e-300)
-    return (f"{name}: mean rel diff {np.mean(rel):+.2e}, ours better by >1e-6 on {np.sum(rel > 1e-6)}/{len(rel)},"
-            f" worse by >1e-6 on {np.sum(rel < -1e-6)}")
+    outside = np.sum((a_ref.sum(0) > mu * (1 + 1e-9)) | (a_ref.min(0) < 0))
+    return int(np.sum(rel > 1e-6)), int(np.sum(rel < -1e-6)), int(outside), float(np.median(rel))
+
+
+HEADER = ("    K    P light      s  iters | ours-Q cold  ours-Q warm  ours-fact warm (cols/solve) |"
+          "    SPAMS  SPAMS/ours | SPAMS worse/better/outside-ball, median rel. diff")
 
 
 def shared(K, P, kind, n, rng):
+    """One window shared by n neighbouring pixels: Q formed once for ours-Q and SPAMS."""
     D = dictionary(K, rng)
     Ln = light(P, kind, rng)
     G = Ln @ Ln.T
     Y, mus = pixels(D, Ln, n, rng)
-    mu = float(np.median(mus))  # SPAMS takes one lambda1 per call: use one mu for the batch
-    A = D @ Ln  # (K, P)
-    t_q, Q = timed(lambda: D @ G @ D.T, repeat=1)
-    q = A @ Y
+    mu = float(np.median(mus))  # SPAMS takes one lambda1 per call: one mu for the batch
+    Q = D @ G @ D.T
+    q = D @ (Ln @ Y)
     s = vitrail.L1BallSolver()
     s.compute(Q)
-    t_ours, (a_ours, rep) = timed(lambda: s.solve(q, mu))
+    t_cold, (a_cold, rep) = timed(lambda: s.solve(q, mu))
+    t_warm, (a_warm, rep_w) = timed(lambda: s.solve(q, mu, chain=True))
     f = vitrail.L1BallSolver()
     f.set_dictionary(D)
 
     def run_factored():
         f.compute_window(G)
-        return f.solve(q, mu)
+        return f.solve(q, mu, chain=True)
 
     t_fact, (a_fact, rep_f) = timed(run_factored)
-    f_ours = objectives(Q, q, a_ours)
-    ok = np.mean(np.array(rep["info"]) == "success")
-    line = (f"K={K:5d} P={P:4d} {kind:8s} n={n}: s={np.mean(rep['nonzeros']):5.1f} success={ok:.2f} "
-            f"| ours-Q {n / t_ours:9.0f}/s | ours-factored {n / t_fact:9.0f}/s "
-            f"(cols {f.columns_formed}) | Q formation {t_q * 1e3:6.1f} ms")
+    assert all(i == "success" for i in rep["info"] + rep_w["info"] + rep_f["info"])
+    f_ours = objectives(Q, q, a_cold)
+    line = (f"{K:5d} {P:4d} {kind:8s} {np.mean(rep['nonzeros']):5.1f} {np.mean(rep['iterations']):6.1f} |"
+            f" {n / t_cold:9.0f}/s  {n / t_warm:9.0f}/s  {n / t_fact:9.0f}/s ({f.columns_formed / n:5.1f})     |")
     if spams is not None:
         t_sp, a_sp = timed(lambda: spams_solve(Y, Q, q, mu))
-        f_sp = objectives(Q, q, a_sp)
-        viol = max(0.0, float(np.max(a_sp.sum(0) - mu)), float(-a_sp.min()))
-        line += (f" | SPAMS {n / t_sp:9.0f}/s | speed ours-Q/SPAMS {t_sp / t_ours:5.2f}x, "
-                 f"factored/SPAMS {t_sp / t_fact:5.2f}x\n      " + compare("objective SPAMS vs ours", f_ours, f_sp) +
-                 f"; SPAMS max constraint violation {viol:.1e}")
-    line += f"\n      factored == explicit Q (max |diff|): {np.max(np.abs(a_fact - a_ours)):.1e}"
+        worse, better, outside, med = versus(f_ours, objectives(Q, q, a_sp), a_sp, mu)
+        line += f" {n / t_sp:7.0f}/s {t_sp / t_cold:6.1f}x    | {worse:3d}/{better:3d}/{outside:3d} of {n}, {med:+.1e}"
     return line
 
 
 def windows(K, P, kind, W, per, rng):
-    """W windows, `per` pixel-channels each, warm-started in sequence (the recovery's pattern)."""
+    """W windows, `per` neighbouring pixel-channels each, warm-started in sequence (the
+    recovery's pattern): ours factored (no Q) against SPAMS, which needs Q per window."""
     D = dictionary(K, rng)
     data = []
     for _ in range(W):
         Ln = light(P, kind, rng)
         Y, mus = pixels(D, Ln, per, rng)
-        data.append((Ln, Ln @ Ln.T, Y, float(np.median(mus))))
+        data.append((Ln @ Ln.T, Y, D @ (Ln @ Y), float(np.median(mus))))
     f = vitrail.L1BallSolver()
     f.set_dictionary(D)
-    alphas = []
+    alphas, cols, info = [], [], []
 
     def ours():
-        alphas.clear()
-        for Ln, G, Y, mu in data:
+        alphas.clear(), cols.clear(), info.clear()
+        for G, Y, q, mu in data:
             f.compute_window(G)
-            q = D @ (Ln @ Y)
-            a, _ = f.solve(q, mu, chain=True)
-            alphas.append(a)
+            a, rep = f.solve(q, mu, chain=True)
+            alphas.append(a), cols.append(f.columns_formed), info.extend(rep["info"])
 
     t_ours, _ = timed(ours, repeat=2)
+    assert all(i == "success" for i in info)
     n = W * per
-    line = f"K={K:5d} P={P:4d} {kind:8s} {W} windows x {per}: ours-factored {n / t_ours:9.0f}/s"
+    line = f"{K:5d} {P:4d} {kind:8s} ours-factored {n / t_ours:8.0f}/s ({np.sum(cols) / n:4.1f} cols/solve)"
     if spams is not None:
         res = []
+        t_q, Qs = timed(lambda: [D @ G @ D.T for G, _, _, _ in data], repeat=1)
 
         def ref():
             res.clear()
-            for Ln, G, Y, mu in data:
-                Q = D @ G @ D.T
-                q = D @ (Ln @ Y)
+            for (G, Y, q, mu), Q in zip(data, Qs):
                 res.append(spams_solve(Y, Q, q, mu))
 
         t_sp, _ = timed(ref, repeat=1)
-        f_o = np.concatenate([objectives(D @ G @ D.T, D @ (Ln @ Y), a) for (Ln, G, Y, mu), a in zip(data, alphas)])
-        f_s = np.concatenate([objectives(D @ G @ D.T, D @ (Ln @ Y), a) for (Ln, G, Y, mu), a in zip(data, res)])
-        line += (f" | SPAMS (+Q per window) {n / t_sp:9.0f}/s | ratio {t_sp / t_ours:6.2f}x\n      " +
-                 compare("objective SPAMS vs ours", f_o, f_s))
+        f_o = np.concatenate([objectives(Q, q, a) for (G, Y, q, mu), Q, a in zip(data, Qs, alphas)])
+        f_s = np.concatenate([objectives(Q, q, a) for (G, Y, q, mu), Q, a in zip(data, Qs, res)])
+        a_s = np.concatenate(res, axis=1)
+        mus = np.concatenate([np.full(per, mu) for _, _, _, mu in data])
+        worse, better, outside, med = versus(f_o, f_s, a_s, mus)
+        line += (f" | SPAMS {n / t_sp:7.0f}/s solve only, {n / (t_sp + t_q):6.0f}/s with Q"
+                 f" | ratio {(t_sp + t_q) / t_ours:6.1f}x ({t_sp / t_ours:5.1f}x solve only)"
+                 f" | SPAMS worse/better/outside {worse}/{better}/{outside} of {n}, {med:+.1e}")
     return line
 
 
@@ -188,18 +210,20 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rng = np.random.default_rng(2024)
     n = 64 if args.quick else 256
-    print(f"vitrail {vitrail.__version__ if hasattr(vitrail, '__version__') else ''}; "
-          f"SPAMS {'present' if spams is not None else 'absent'}; single thread; nu={NU}")
-    print("== shared window (one Q, a batch of pixels) ==")
+    print(f"vitrail {getattr(vitrail, '__version__', '?')}; SPAMS {'present' if spams is not None else 'absent'};"
+          f" one thread; nu={NU}; times are thread CPU time (best of 3)")
+    print(f"== one window shared by {n} neighbouring pixels (Q formed once) ==")
+    print(HEADER)
     for K in (256, 1024):
         for P in (25, 105, 138):
             for kind in ("gaussian", "natural"):
                 print(shared(K, P, kind, n, rng), flush=True)
-    print("== many windows, 6 pixel-channels each, warm-started ==")
+    W = 8 if args.quick else 32
+    print(f"== {W} windows x 6 pixel-channels each, warm-started (the recovery's pattern) ==")
     for K in (256, 1024):
-        for P in (25, 138):
+        for P in (25, 105, 138):
             for kind in ("gaussian", "natural"):
-                print(windows(K, P, kind, 8 if args.quick else 24, 6, rng), flush=True)
+                print(windows(K, P, kind, W, 6, rng), flush=True)
     return 0
 
 

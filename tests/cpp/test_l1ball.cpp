@@ -6,6 +6,7 @@
 
 #include <Eigen/Dense>
 #include <atomic>
+#include <iomanip>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
@@ -13,6 +14,7 @@
 #include <vector>
 
 #include "vitrail/model/error.h"
+#include "vitrail/solvers/dense.h"
 #include "vitrail/solvers/detail/l1ball_kernels.h"
 #include "vitrail/solvers/l1ball.h"
 #include "vitrail/solvers/nnls.h"
@@ -23,9 +25,9 @@ using Eigen::VectorXd;
 
 // ---------------------------------------------------------------------------------------------
 // Allocation counter. Eigen allocates through std::malloc (not operator new), so counting
-// operator new would miss it: the test executable interposes malloc itself and forwards to
-// glibc's. Counting is off except inside AllocationCounter scopes. Not under sanitizers
-// (they interpose malloc themselves); the test is skipped there.
+// operator new would miss it: the test executable interposes malloc and forwards to glibc's.
+// Weak, like test_learning.cpp's: one executable holds one malloc, so at most one file's
+// counter is live; the test probes it and skips when it is another file's (or a sanitizer's).
 #if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 #define VITRAIL_L1_COUNT_MALLOC 1
 namespace {
@@ -33,7 +35,7 @@ std::atomic<bool> gCountMalloc{false};
 std::atomic<long> gMallocCalls{0};
 }  // namespace
 extern "C" void* __libc_malloc(std::size_t);
-extern "C" void* malloc(std::size_t n) {
+extern "C" __attribute__((weak)) void* malloc(std::size_t n) {
   if (gCountMalloc.load(std::memory_order_relaxed)) gMallocCalls.fetch_add(1, std::memory_order_relaxed);
   return __libc_malloc(n);
 }
@@ -286,6 +288,47 @@ TEST(L1Ball, KktAndDualityGapCertifiedWhenKExceedsP) {
     EXPECT_NEAR(s.dualityGap(), std::max(0.0, gap), 1e-12 * scale * m[0]);
     EXPECT_LE(s.relativeGap(), 1e-9);
     EXPECT_LE(s.nonZeros(), P + 1);  // a basic solution: rank Q plus the cap
+  }
+}
+
+TEST(L1Ball, NumericallyRankDeficientAndBadlyScaled) {
+  // Regressions of a stress test: Q numerically rank 1 (rank-1 design plus 1e-9 noise, where
+  // joining columns are dependent and dropping a cap leaves a singular subproblem), and
+  // designs scaled by 1e-6..1e6 (a cap multiplier that dwarfs Q). Warm and cold starts.
+  std::mt19937 rng(31);
+  std::uniform_real_distribution<double> u01;
+  L1BallSolver s;
+  for (int t = 0; t < 200; ++t) {
+    const int groups = 1 + t % 3, bs = 2 + t % 3, K = groups * bs, P = 1 + t % 9;
+    Problem p;
+    p.A.resize(K, P);
+    p.y.resize(P);
+    VectorXd u(K), v(P);
+    for (int i = 0; i < K; ++i) u[i] = u01(rng);
+    for (int j = 0; j < P; ++j) v[j] = u01(rng), p.y[j] = u01(rng);
+    const double scale = std::pow(10.0, double(int(t % 13) - 6));
+    for (int i = 0; i < K; ++i)
+      for (int j = 0; j < P; ++j) p.A(i, j) = t % 2 ? u[i] * v[j] + 1e-9 * u01(rng) : scale * u01(rng);
+    p.Q = p.A * p.A.transpose();
+    p.q = p.A * p.y;
+    VectorXd m(groups);
+    for (int c = 0; c < groups; ++c) m[c] = (0.01 + 3 * u01(rng)) * std::pow(10.0, double(int(t % 5) - 2));
+    const double fstar = exhaustive(p.Q, p.q, m, groups);
+    s.compute(p.Q, groups);
+    for (int warm = 0; warm < 2; ++warm) {
+      VectorXd a(K);
+      for (int k = 0; k < K; ++k) a[k] = u01(rng);
+      ASSERT_EQ(s.solve(p.q, m, a, warm == 1), SolverInfo::Success) << "trial " << t << " warm " << warm;
+      expectFeasible(a, m, groups);
+      EXPECT_FALSE(s.usedFallback());
+      // At cond(Q) ~ 1e18 the KKT tolerance is what double precision allows; the certificate
+      // must still hold: f − f* ≤ gap, and the gap is small on the problem's scale.
+      const double f = objective(p.Q, p.q, a);
+      EXPECT_LE(f - fstar, s.dualityGap() + 1e-12 * std::abs(fstar))
+          << "trial " << t << std::setprecision(17) << " f " << f << " f* " << fstar << " gap " << s.dualityGap();
+      EXPECT_LE(f, fstar + 1e-7 * std::max(std::abs(fstar), 1e-300)) << "trial " << t;
+      EXPECT_LE(s.relativeGap(), 1e-9) << "trial " << t;
+    }
   }
 }
 
@@ -582,6 +625,13 @@ TEST(L1Ball, SolveDoesNotAllocate) {
 #ifndef VITRAIL_L1_COUNT_MALLOC
   GTEST_SKIP() << "allocation counting needs glibc without sanitizers";
 #else
+  {
+    AllocationCounter probe;
+    volatile void* p = std::malloc(16);
+    std::free((void*)p);
+    if (probe.count() == 0)
+      GTEST_SKIP() << "this file's malloc counter is not the active one (another test file's or a sanitizer's is)";
+  }
   std::mt19937 rng(24);
   std::uniform_real_distribution<double> u01;
   const Problem p = randomProblem(90, 12, rng, 1);
@@ -665,6 +715,34 @@ TEST(L1BallKernels, CappedSimplexProjection) {
       hi = 0;
     }
     for (int i = 0; i < 17; ++i) EXPECT_NEAR(x[i], std::max(v[i] - hi, 0.0), 1e-12);
+  }
+}
+
+TEST(L1BallKernels, CholeskySolves) {
+  std::mt19937 rng(28);
+  std::normal_distribution<double> n01;
+  for (int n : {1, 2, 5, 13}) {
+    const int lda = n + 3;
+    MatrixXd B(n, n + 2);
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n + 2; ++j) B(i, j) = n01(rng);
+    const MatrixXd H = B * B.transpose();
+    std::vector<double> L(lda * n, 0.0);
+    for (int j = 0; j < n; ++j)
+      for (int i = j; i < n; ++i) L[j * lda + i] = H(i, j);
+    ASSERT_TRUE(dense::choleskyInPlace(L.data(), n, lda));
+    VectorXd r(n);
+    for (int i = 0; i < n; ++i) r[i] = n01(rng);
+    VectorXd z = r;
+    detail::cholSolve(L.data(), n, lda, z.data());
+    EXPECT_LE((H * z - r).norm(), 1e-10 * r.norm() * H.norm() * z.norm() / std::max(1e-300, r.norm()) + 1e-12);
+    // Backward half: Lᵀ z = r.
+    MatrixXd Lm = MatrixXd::Zero(n, n);
+    for (int j = 0; j < n; ++j)
+      for (int i = j; i < n; ++i) Lm(i, j) = L[j * lda + i];
+    VectorXd w = r;
+    detail::cholSolveBackward(L.data(), n, lda, w.data());
+    EXPECT_LE((Lm.transpose() * w - r).norm(), 1e-12 * (1 + Lm.norm() * w.norm()));
   }
 }
 

@@ -22,10 +22,10 @@ bool allFinite(const V& v) {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 // A joining column whose pivot² is below this fraction of its diagonal is numerically
-// dependent on the free ones (duplicated atoms, |F| = rank Q): it is skipped for the solve.
-// In exact arithmetic a column with a negative reduced gradient is never dependent, so this
-// only catches rounding; it is deliberately far below what ill-conditioned natural light
-// produces for genuinely distinct atoms.
+// dependent on the free ones (duplicated atoms, |F| = rank Q): it is exchanged for a free
+// variable (see exchange()) instead of joining. In exact arithmetic a column with a negative
+// reduced gradient is never dependent, so this only catches rounding; it is far below what
+// ill-conditioned natural light produces for genuinely distinct atoms.
 constexpr double kDependent = 1e-13;
 // A block's sum within this relative slack of its cap counts as the cap binding.
 constexpr double kBinding = 1e-10;
@@ -946,6 +946,7 @@ SolverInfo L1BallSolver::solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, d
   usedFallback_ = false;
   kkt_ = gap_ = relGap_ = objective_ = 0;
   thetaOut_.setZero();
+  if (K_ == 0) return info_ = SolverInfo::Success;
   rho_ = 0;
   nCand_ = 0;
   gFreeValid_ = true;  // F is empty
