@@ -94,7 +94,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
 mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an
 (H_c, W_c, C) array, or 'unbounded'/None. shift: delta of eq. (11) (translations in
 [-delta, delta]^2), combined by 'average' (the Appendix) or 'joint' (one solve over all
-translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), else average. coupled: eq. (12), three codes per output channel over the RGB window.)doc");
+translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), else the centre window only. coupled: eq. (12), three codes per output channel over the RGB window.)doc");
 }
 
 }  // namespace vitrail::python

@@ -135,7 +135,8 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         "average" (the paper's Appendix) or "joint" (one solve over all translated atoms);
         "auto" (default) takes joint when P exceeds the material's support cells (the
         dictionary's ``support``² ; nu/2 if unknown) — the enlarged cone represents the glass
-        far better but only such data can choose among its atoms — else average.
+        far better but only such data can choose among its atoms — else the centre window
+        alone (translations would only add freedom the data cannot pin down).
     coupled : bool
         Eq. (12): three codes per output channel over the stacked RGB window; better
         conditioned under natural light whose channels differ, at the cost of colour in the

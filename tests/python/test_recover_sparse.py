@@ -66,7 +66,11 @@ def test_coded_relighting_equals_decoded_relighting(material):
 def test_shift_mode_auto_picks_by_determination(material):
     g, target, D = material
     Y, L = acquire(target, 20, seed=3)
-    assert vitrail.recover_sparse(Y, L, g, D, shift=1).metadata["shift_mode"] == "average"
+    below = vitrail.recover_sparse(Y, L, g, D, shift=1)
+    assert below.metadata["shift_mode"] == "centre"
+    assert below.geometry.window == 11  # the requested shift still sizes the window
+    codes = below.codes()
+    assert (codes["dx"] == 0).all() and (codes["dy"] == 0).all()
     Y, L = acquire(target, 90, seed=3)
     assert vitrail.recover_sparse(Y[:, :8, :8], L, vitrail.BandGeometry(
         camera_size=(8, 8), light_size=(16, 16), window=9, affine=(0.5, 0, 0, 0, 0.5, 0)),

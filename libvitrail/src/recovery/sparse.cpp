@@ -129,9 +129,13 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   if (auto it = dict.metadata().find("support"); it != dict.metadata().end())
     if (const auto* v = std::get_if<std::int64_t>(&it->second); v && *v >= 1 && *v <= dict.window())
       supportCells = int(*v * *v);
+  // Below that, translations only add freedom the data cannot pin down: Auto then fits the
+  // centre window alone (measured: 48² slab, P = 25: 25.8 dB centre, 21.8 dB averaged over
+  // the 9 translations, 19.2 dB joint).
+  const bool centreOnly = opt.shiftMode == ShiftMode::Auto && P <= supportCells;
   const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode
                               : (P > supportCells ? ShiftMode::Joint : ShiftMode::Average);
-  const std::vector<SolveConfig> configs = makeConfigs(dict, opt.shift, shiftMode);
+  const std::vector<SolveConfig> configs = makeConfigs(dict, centreOnly ? 0 : opt.shift, shiftMode);
   const int R = int(configs.size());
   const int wsw = configs.front().width, nus = wsw * wsw;
   const int Ks = int(configs.front().design.rows());
@@ -338,7 +342,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const char* method = opt.coupled ? "eq12-coupled" : (opt.shift == 0 ? "eq10-l1ball" : "eq11-shifted");
   md["method"] = std::string(method);
   md["shift"] = std::int64_t(opt.shift);
-  md["shift_mode"] = std::string(shiftMode == ShiftMode::Average ? "average" : "joint");
+  md["shift_mode"] = std::string(centreOnly ? "centre" : shiftMode == ShiftMode::Average ? "average" : "joint");
   md["support_cells"] = std::int64_t(supportCells);
   const char* rule = opt.muRule == MuRule::Auto      ? "auto-first-fit-mass-capped-at-p99"
                      : opt.muRule == MuRule::Fixed   ? "fixed"

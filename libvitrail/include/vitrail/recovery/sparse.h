@@ -14,8 +14,10 @@
 ///    40.8 dB) but only data that out-number the material's support can choose among its atoms
 ///    (48² slab, support 6×6: P = 25: 19.2 dB joint vs 24.0 averaged; P = 35: 30.3 vs ~23;
 ///    P = 45: 36.1 vs 23.5). `ShiftMode::Auto` (default) therefore takes Joint when P exceeds
-///    the support's cells v² (the dictionary's `support` provenance; ν/2 if absent) and the
-///    Appendix's average otherwise;
+///    the support's cells v² (the dictionary's `support` provenance; ν/2 if absent); below
+///    that it fits the centre window alone, because there the translations only add freedom
+///    the data cannot pin down (P = 25: 25.8 dB centre vs 21.8 averaged). The Appendix's
+///    average stays available as `ShiftMode::Average`;
 ///  - eq. (12), `coupled`: under spectrally uniform natural light each output channel reads
 ///    all three light channels, \f$ \tau_n = [\alpha_{n1} D\ \alpha_{n2} D\ \alpha_{n3} D] \f$ over
 ///    the stacked window \f$ L_n^{rgb} \f$, each block ≥ 0 with its own l1 cap.
@@ -54,7 +56,7 @@ enum class MuRule {
 
 /// How eq. (11) combines translated windows.
 enum class ShiftMode {
-  Auto,     ///< Joint when P > v² (the material's support cells), else Average
+  Auto,     ///< Joint when P > v² (the material's support cells), else the centre window only
   Average,  ///< the paper's Appendix: one solve per translation, rows averaged
   Joint,    ///< one solve over every atom at every translation (the enlarged window)
 };
