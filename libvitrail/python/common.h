@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "vitrail/model/image.h"
+#include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
 
 namespace vitrail::python {
@@ -68,6 +69,13 @@ inline py::array_t<float> toArray(Image&& img) {
 inline py::array_t<float> toArray(ImageStack&& st) {
   const std::vector<py::ssize_t> shape{st.count(), st.height(), st.width(), st.channels()};
   return ownArray(std::move(st.pixels()), shape);
+}
+
+/// Metadata (provenance) as a Python dict of int / float / str.
+inline py::dict metadataDict(const Metadata& md) {
+  py::dict d;
+  for (const auto& [k, v] : md) std::visit([&](const auto& x) { d[py::str(k)] = x; }, v);
+  return d;
 }
 
 /// Wraps an optional Python callable `progress(fraction) -> bool | None` as a Progress.

@@ -34,12 +34,6 @@ LtmFileOptions optionsArg(const std::string& compression, int mosaicTile, int co
   return o;
 }
 
-py::dict metaDict(const Metadata& md) {
-  py::dict d;
-  for (const auto& [k, v] : md) std::visit([&](const auto& x) { d[py::str(k)] = x; }, v);
-  return d;
-}
-
 py::dict infoDict(const LtmFileInfo& info) {
   py::dict d;
   d["path"] = info.path;
@@ -68,8 +62,8 @@ py::dict infoDict(const LtmFileInfo& info) {
     d["shift"] = info.shift;
     d["terms"] = info.terms;
   }
-  d["metadata"] = metaDict(info.metadata);
-  d["attributes"] = metaDict(info.attributes);
+  d["metadata"] = metadataDict(info.metadata);
+  d["attributes"] = metadataDict(info.attributes);
   py::list parts;
   for (const LtmFilePart& p : info.parts) {
     py::dict q;

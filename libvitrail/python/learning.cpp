@@ -15,12 +15,6 @@ namespace vitrail::python {
 
 namespace {
 
-py::dict metadataDict(const Metadata& md) {
-  py::dict d;
-  for (const auto& [k, v] : md) std::visit([&](const auto& x) { d[py::str(k)] = x; }, v);
-  return d;
-}
-
 py::list historyList(const std::vector<LearningRecord>& h) {
   py::list out;
   for (const LearningRecord& r : h) {

@@ -13,12 +13,6 @@ namespace {
 
 Size2 toSize(const std::pair<int, int>& wh) { return {wh.first, wh.second}; }
 
-py::dict metadataDict(const Metadata& md) {
-  py::dict d;
-  for (const auto& [k, v] : md) std::visit([&](const auto& x) { d[py::str(k)] = x; }, v);
-  return d;
-}
-
 std::vector<py::ssize_t> bandShape(const Ltm& t) {
   const BandGeometry& g = t.geometry();
   std::vector<py::ssize_t> s{g.camera().height, g.camera().width, t.channels()};
