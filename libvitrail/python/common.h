@@ -14,6 +14,7 @@
 
 #include "vitrail/model/image.h"
 #include "vitrail/model/ltm.h"
+#include "vitrail/model/error.h"
 #include "vitrail/model/parallel.h"
 
 namespace vitrail::python {
@@ -120,6 +121,23 @@ class PyProgress {
   py::object cb_;
   std::shared_ptr<py::error_already_set> error_;
 };
+
+/// Runs `work` with the GIL released and the callback's Python error, if any, re-raised after
+/// — whether the job was cancelled by it or finished with an error on its last report.
+template <class Work>
+auto runWithProgress(PyProgress& cb, Work&& work) {
+  using Result = decltype(work());
+  Result out;
+  try {
+    py::gil_scoped_release release;
+    out = work();
+  } catch (const Cancelled&) {
+    cb.rethrow();
+    throw;
+  }
+  cb.rethrow();
+  return out;
+}
 
 void bindModel(py::module_& m);
 void bindRelight(py::module_& m);

@@ -264,21 +264,15 @@ being the 99th percentile of the components' extents, in cells.)doc");
         o.material = material;
         PyProgress cb(progress);
         o.progress = cb.get();
-        Dictionary out;
-        try {
-          py::gil_scoped_release release;
+        return runWithProgress(cb, [&] {
           if (list.empty()) {
             set = trainingSetFromSamples(int(samples.shape(1)), samples.data(), samples.shape(0));
             if (maxTraining > 0) set = subsampleTrainingSet(set, maxTraining, seed);
           } else {
             set = buildTrainingSet(list, pool);
           }
-          out = learnDictionary(set, o);
-        } catch (const Cancelled&) {
-          cb.rethrow();
-          throw;
-        }
-        return out;
+          return learnDictionary(set, o);
+        });
       },
       py::arg("ltms"), py::arg("atoms") = 256, py::arg("shift") = 1, py::kw_only(), py::arg("material") = "",
       py::arg("threshold") = 0.02, py::arg("epsilon") = 0.05, py::arg("max_nonzeros") = 0,

@@ -20,16 +20,7 @@ void bindRecovery(py::module_& m) {
         opt.tolerance = tolerance;
         opt.warmStart = warmStart;
         opt.progress = cb.get();
-        Ltm out;
-        try {
-          py::gil_scoped_release release;
-          out = recoverBanded(yv, lv, g, opt);
-        } catch (const Cancelled&) {
-          cb.rethrow();
-          throw;
-        }
-        cb.rethrow();  // a callback error on a report that did not cancel (e.g. the last)
-        return out;
+        return runWithProgress(cb, [&] { return recoverBanded(yv, lv, g, opt); });
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::kw_only(), py::arg("threads") = 0,
       py::arg("tolerance") = 1e-10, py::arg("warm_start") = true, py::arg("progress") = py::none(),
@@ -74,16 +65,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
         opt.warmStart = warmStart;
         PyProgress cb(progress);
         opt.progress = cb.get();
-        Ltm out;
-        try {
-          py::gil_scoped_release release;
-          out = recoverSparse(yv, lv, g, dict, opt);
-        } catch (const Cancelled&) {
-          cb.rethrow();
-          throw;
-        }
-        cb.rethrow();  // a callback error on a report that did not cancel (e.g. the last)
-        return out;
+        return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::arg("dictionary"), py::arg("mu") = "auto",
       py::arg("shift") = 0, py::kw_only(), py::arg("shift_mode") = "auto", py::arg("coupled") = false,

@@ -352,3 +352,17 @@ def test_corrupt_truncated_and_foreign_files_raise_format_error(tmp_path):
         vitrail.load_dictionary(str(tmp_path / "missing.vtd"))
     with pytest.raises(OSError):
         d.save(os.path.join(str(tmp_path), "no-such-dir", "d.vtd"))
+
+
+def test_progress_error_on_the_final_report_propagates():
+    """A callback that raises on its last report (1.0) must not be swallowed."""
+    import vitrail.simulate as sim
+    g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(8, 8), window=9)
+    ltm = sim.glass(g, channels=1, seed=1).ltm
+
+    def cb(f):
+        if f >= 1.0:
+            raise RuntimeError("boom at the end")
+
+    with pytest.raises(RuntimeError, match="boom at the end"):
+        vitrail.learn_dictionary(ltm, atoms=8, epochs=1, progress=cb)
