@@ -29,3 +29,29 @@ target_link_libraries(vitrail PRIVATE OpenColorIO::OpenColorIO)
 target_compile_definitions(vitrail PRIVATE VITRAIL_OCIO_CONFIG_DIR="${PROJECT_SOURCE_DIR}/ocio_configs")
 
 configure_file(${CMAKE_CURRENT_SOURCE_DIR}/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/vitrail/version.h @ONLY)
+
+# Image files (io/image_io, io/image_stack): OpenImageIO, PRIVATE and out of the public headers
+# like OCIO. Debian 12's OpenImageIO CMake package names /usr/include/opencv4 (not installed) in
+# its include directories, which CMake refuses: then pkg-config is asked instead. Manifests
+# (io/manifest) are TOML (toml++) or JSON (nlohmann-json).
+find_package(OpenImageIO CONFIG QUIET)
+set(VITRAIL_OIIO_USABLE FALSE)
+if(TARGET OpenImageIO::OpenImageIO)
+  set(VITRAIL_OIIO_USABLE TRUE)
+  get_target_property(_oiio_inc OpenImageIO::OpenImageIO INTERFACE_INCLUDE_DIRECTORIES)
+  foreach(_d IN LISTS _oiio_inc)
+    if(NOT _d MATCHES "^\\$<" AND NOT EXISTS "${_d}")
+      set(VITRAIL_OIIO_USABLE FALSE)
+    endif()
+  endforeach()
+endif()
+if(VITRAIL_OIIO_USABLE)
+  target_link_libraries(vitrail PRIVATE OpenImageIO::OpenImageIO)
+else()
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(OIIO_PC REQUIRED IMPORTED_TARGET GLOBAL OpenImageIO>=2.4)
+  target_link_libraries(vitrail PRIVATE PkgConfig::OIIO_PC)
+endif()
+find_package(tomlplusplus 3 CONFIG REQUIRED)
+find_package(nlohmann_json 3 CONFIG REQUIRED)
+target_link_libraries(vitrail PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json)

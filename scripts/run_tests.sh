@@ -7,6 +7,26 @@ BUILD_DIR=${VITRAIL_BUILD_DIR:-build}
 status=0
 echo "== C++ tests (ctest) =="
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j "$(nproc)" || status=1
+# The same GoogleTest binary under AddressSanitizer + UBSan, in its own incremental build
+# (-O1 -g, no LTO, no Python module). Every report halts the run. The malloc-counting tests of
+# test_l1ball.cpp / test_learning.cpp skip themselves there (the sanitizer owns malloc).
+# VITRAIL_SKIP_ASAN=1 leaves this step out.
+if [ "${VITRAIL_SKIP_ASAN:-0}" != 1 ]; then
+  echo "== C++ tests under AddressSanitizer + UBSan (build-asan) =="
+  ASAN_BUILD_DIR=${VITRAIL_ASAN_BUILD_DIR:-build-asan}
+  launcher=()
+  if command -v ccache >/dev/null 2>&1; then launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache); fi
+  if { [ -f "$ASAN_BUILD_DIR/build.ninja" ] || cmake -S . -B "$ASAN_BUILD_DIR" -G Ninja -DVITRAIL_SANITIZE=ON \
+         -DVITRAIL_BUILD_PYTHON=OFF -DCMAKE_BUILD_TYPE=Debug "-DCMAKE_CXX_FLAGS_DEBUG=-O1 -g" \
+         -DCMAKE_INTERPROCEDURAL_OPTIMIZATION=OFF "${launcher[@]}"; } &&
+     cmake --build "$ASAN_BUILD_DIR" --target vitrail_tests -j "$(nproc)"; then
+    ASAN_OPTIONS=halt_on_error=1:abort_on_error=1:detect_leaks=1:strict_init_order=1 \
+    UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+      "$ASAN_BUILD_DIR/tests/cpp/vitrail_tests" --gtest_brief=1 || status=1
+  else
+    status=1
+  fi
+fi
 echo "== Python tests (pytest) =="
 .venv/bin/python -m pytest tests/python -q -ra ${PYTEST_ARGS:-} || status=1
 exit $status

@@ -7,6 +7,9 @@
 
 namespace py = pybind11;
 using namespace vitrail;
+namespace vitrail::python { void bindBaselines(py::module_& m); }  // libvitrail/python/baselines.cpp
+namespace vitrail::python { void bindSky(py::module_& m); }  // libvitrail/python/sky.cpp (natural light, screening)
+namespace vitrail::python { void bindImageIo(py::module_& m); }  // libvitrail/python/image_io.cpp (images, manifests)
 
 PYBIND11_MODULE(_vitrail, m) {
   m.doc() = "VITRAIL native core: banded light transport of stained glass (see the vitrail package)";
@@ -41,4 +44,9 @@ PYBIND11_MODULE(_vitrail, m) {
   python::bindLearning(m);
   python::bindColor(m);
   python::bindIo(m);  // reopens Ltm (save); after bindModel
+  python::bindTiled(m);
+  python::bindTiers(m);  // fast relighting, tiers, LOD (reopens Ltm); after bindModel
+  python::bindBaselines(m);
+  python::bindSky(m);
+  python::bindImageIo(m);
 }

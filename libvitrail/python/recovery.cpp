@@ -2,6 +2,7 @@
 // Bindings of the recoveries (eq. 7 here; the sparse ones join as they land).
 #include "common.h"
 #include "vitrail/recovery/banded.h"
+#include "vitrail/recovery/code_pruning.h"
 #include "vitrail/recovery/sparse.h"
 
 #include <cmath>
@@ -9,6 +10,43 @@
 namespace vitrail::python {
 
 void bindRecovery(py::module_& m) {
+  m.def("prune_codes", [](Ltm& ltm, py::object Y, py::object L, double significance, double maxRssIncrease,
+                          double massTolerance, int maxTerms, int weightBits, int threads, py::object progress) {
+        FloatArray ya = asFloatArray(Y, "prune_codes: Y"), la = asFloatArray(L, "prune_codes: L");
+        ConstStackView yv = stackView(ya, "prune_codes: Y (observations)");
+        ConstStackView lv = stackView(la, "prune_codes: L (illuminations)");
+        CodePruningOptions opt;
+        opt.significance = significance;
+        opt.maxRssIncrease = maxRssIncrease;
+        opt.massTolerance = massTolerance;
+        opt.maxTerms = maxTerms;
+        opt.weightBits = weightBits;
+        opt.threads = threads;
+        PyProgress cb(progress);
+        opt.progress = cb.get();
+        Ltm out = ltm;
+        runWithProgress(cb, [&] { return pruneCodes(out, yv, lv, opt); });
+        return out;
+      },
+      py::arg("ltm"), py::arg("Y"), py::arg("L"), py::kw_only(), py::arg("significance") = CodePruningOptions{}.significance,
+      py::arg("max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
+      py::arg("mass_tolerance") = CodePruningOptions{}.massTolerance, py::arg("max_terms") = 0,
+      py::arg("weight_bits") = CodePruningOptions{}.weightBits, py::arg("threads") = 0, py::arg("progress") = py::none(),
+      R"doc(Compact codes: a new coded Ltm whose rows are pruned by backward elimination against the data
+(Y, L) they were recovered from, each removal an F-test (RSS increase <= significance x the row's noise
+variance, total <= max_rss_increase x the full fit's RSS, each slot's mass within mass_tolerance
+standard errors of the full fit's), the kept terms refit by non-negative least
+squares; max_terms forces removals; weights rounded to weight_bits mantissa bits (23 = exact).
+The result's metadata records pruned_* figures.)doc");
+  m.def("prune_codes_by_weight", [](Ltm& ltm, int maxTerms, int weightBits) {
+        Ltm out = ltm;
+        py::gil_scoped_release release;
+        pruneCodes(out, maxTerms, weightBits);
+        return out;
+      },
+      py::arg("ltm"), py::kw_only(), py::arg("max_terms") = 0, py::arg("weight_bits") = 23,
+      "Data-free compaction: keeps each row's max_terms largest weights (0 = all; no refit) and rounds "
+      "weights to weight_bits mantissa bits.");
   m.def("recover_banded", [](py::object Y, py::object L, const BandGeometry& g, int threads, double tolerance,
                              bool warmStart, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_banded: Y"), la = asFloatArray(L, "recover_banded: L");
@@ -30,7 +68,8 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
 
   m.def("recover_sparse", [](py::object Y, py::object L, const BandGeometry& g, const Dictionary& dict,
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
-                             int threads, double tolerance, bool warmStart, py::object progress) {
+                             int threads, double tolerance, bool warmStart, bool prune, double pruneSignificance,
+                             double pruneMaxRssIncrease, int maxTerms, int weightBits, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -63,6 +102,11 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
         opt.threads = threads;
         opt.tolerance = tolerance;
         opt.warmStart = warmStart;
+        opt.prune = prune;
+        opt.pruning.significance = pruneSignificance;
+        opt.pruning.maxRssIncrease = pruneMaxRssIncrease;
+        opt.pruning.maxTerms = maxTerms;
+        opt.pruning.weightBits = weightBits;
         PyProgress cb(progress);
         opt.progress = cb.get();
         return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
@@ -70,13 +114,19 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::arg("dictionary"), py::arg("mu") = "auto",
       py::arg("shift") = 0, py::kw_only(), py::arg("shift_mode") = "auto", py::arg("coupled") = false,
       py::arg("mu_scale") = 1.0, py::arg("threads") = 0, py::arg("tolerance") = 1e-8, py::arg("warm_start") = true,
+      py::arg("prune") = SparseRecoveryOptions{}.prune,
+      py::arg("prune_significance") = CodePruningOptions{}.significance,
+      py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
+      py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = CodePruningOptions{}.weightBits,
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 
 mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an
 (H_c, W_c, C) array, or 'unbounded'/None. shift: delta of eq. (11) (translations in
 [-delta, delta]^2), combined by 'average' (the Appendix) or 'joint' (one solve over all
-translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), else the centre window only. coupled: eq. (12), three codes per output channel over the RGB window.)doc");
+translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), else the centre window only. coupled: eq. (12), three codes per output channel over the RGB window.
+prune (default on): compact codes, each row pruned by backward elimination on the same data and refit
+(see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).)doc");
 }
 
 }  // namespace vitrail::python

@@ -115,7 +115,9 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
 
 def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: int = 0, *,
                    shift_mode: str = "auto", coupled: bool = False, mu_scale: float = 1.0,
-                   threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, progress=None) -> Ltm:
+                   threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, prune: bool = True,
+                   prune_significance: float = 8.0, prune_max_rss_increase: float = 1.0, max_terms: int = 0,
+                   weight_bits: int = 7, progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
     Parameters
@@ -136,15 +138,48 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         "auto" (default) takes joint when P exceeds the material's support cells (the
         dictionary's ``support``² ; nu/2 if unknown) — the enlarged cone represents the glass
         far better but only such data can choose among its atoms — else the centre window
-        alone (translations would only add freedom the data cannot pin down).
+        alone (translations would only add freedom the data cannot pin down). P counts the
+        directions of light the data resolve (``metadata["resolved_frames"]``: window-Gram
+        eigenvalues above a 1% noise floor), so natural light, whose frames repeat one scene
+        (~20 resolved of 105), gets the centre window.
     coupled : bool
         Eq. (12): three codes per output channel over the stacked RGB window; better
         conditioned under natural light whose channels differ, at the cost of colour in the
         incident light.
+
+        When to choose which (measured: 32x32 heterogeneous slab, K = 256 learnt on another slab,
+        105 frames of the bundled "sunrise" HDRI behind a south window, 1% noise, red channel's
+        detail cut to 15% so its window Grams are ~100x worse conditioned; SNR of the transport
+        of white light, ``examples/natural_light_demo.py --size 32``):
+
+        - glass that transports each colour channel on its own (eq. 10's premise): eq. (10)
+          7.5 dB, eq. (12) 7.2 dB. Eq. (10) is the exact model, keeps the incident light's colour
+          and is ~3x faster; but each channel is only as good as its own conditioning
+          (red 3.9 dB against green 9.6) and eq. (12) cannot rescue it (red 3.4).
+        - spectrally uniform light (eq. 12's premise, Appendix: the glass transports the
+          luminance of the incident light to each output channel): eq. (10) -1.5 dB, eq. (12)
+          8.3 dB with every channel at 8.1-8.8 dB. Eq. (10) reads only its own light channel, so
+          the sky's colour and its differently conditioned channels go into T.
+
+        Choose eq. (10) for controlled white light, or natural light whose channels are about
+        equally well conditioned and whose colour must survive relighting; choose eq. (12) when
+        the channels' conditioning differs (compare
+        ``vitrail.simulate.condition_numbers(L)`` per channel) and relighting is mostly by
+        spectrally flat light, accepting that the incident light's colour is not modelled.
+    prune : bool
+        Compact codes (default): each row is then pruned by backward elimination on the same
+        data and its kept terms refit (see :func:`prune_codes`); about 40% of the terms remain
+        and relit PSNR does not drop. ``prune_significance``, ``prune_max_rss_increase``,
+        ``max_terms`` and ``weight_bits`` are :func:`prune_codes`' ``significance``,
+        ``max_rss_increase``, ``max_terms`` and ``weight_bits``. ``prune=False`` keeps the
+        solver's full codes.
     """
     ltm = _vitrail.recover_sparse(Y, L, geometry, dictionary, mu, shift, shift_mode=shift_mode,
                                   coupled=coupled, mu_scale=mu_scale, threads=threads,
-                                  tolerance=tolerance, warm_start=warm_start, progress=progress)
+                                  tolerance=tolerance, warm_start=warm_start, prune=prune,
+                                  prune_significance=prune_significance,
+                                  prune_max_rss_increase=prune_max_rss_increase, max_terms=max_terms,
+                                  weight_bits=weight_bits, progress=progress)
     return _warn_from(ltm)
 
 
@@ -157,3 +192,55 @@ __all__ += ["Dictionary", "lasso_homotopy", "learn_dictionary", "load_dictionary
 __all__ += ["simulate"]
 __all__ += ["inspect", "load", "load_dictionary_exr", "load_ltm", "load_region", "save_dictionary_exr", "save_ltm"]
 __all__ += ["L1BallSolver", "factored_gram", "l1ball", "l1ball_factored", "l1ball_gram", "nn_lasso", "nn_lasso_gram"]
+
+from .baselines import Compactness, compactness, recover_block_sparse, recover_l1l2  # noqa: E402,F401  (Fig. 17)
+
+__all__ += ["Compactness", "compactness", "recover_block_sparse", "recover_l1l2"]
+
+from .tiled import StackSource, recover_tiled, tile_geometry  # noqa: E402,F401  (tiled, out-of-core recovery)
+
+__all__ += ["StackSource", "recover_tiled", "tile_geometry"]
+
+from .screening import ScreeningReport, screen_frames  # noqa: E402,F401  (natural light: frame screening)
+
+__all__ += ["ScreeningReport", "screen_frames"]
+
+from ._vitrail import (  # noqa: E402,F401  (model tiers, LOD pyramid, fast relighting)
+    LodPyramid,
+    PreparedRelighter,
+    TierReport,
+    build_candidate,
+    choose_level,
+    choose_tiers,
+    coarsen,
+    fit_banded,
+    fit_coded,
+    fit_homogeneous,
+    fit_homogeneous_from_data,
+    fit_transmittance,
+    lod_pyramid,
+    pool_light,
+)
+
+__all__ += ["LodPyramid", "PreparedRelighter", "TierReport", "build_candidate", "choose_level", "choose_tiers",
+            "coarsen", "fit_banded", "fit_coded", "fit_homogeneous", "fit_homogeneous_from_data", "fit_transmittance", "lod_pyramid", "pool_light"]
+
+from .capture import (  # noqa: E402,F401  (image files, capture manifests, HDR brackets)
+    FileStackSource,
+    Manifest,
+    image_info,
+    init_manifest,
+    load_manifest,
+    merge_brackets,
+    read_image,
+    write_image,
+    write_preview,
+)
+
+__all__ += ["FileStackSource", "Manifest", "image_info", "init_manifest", "load_manifest", "merge_brackets",
+            "read_image", "write_image", "write_preview"]
+
+from ._vitrail import prune_codes, prune_codes_by_weight  # noqa: E402,F401  (compact coded LTMs)
+from .storage import format_storage_report, storage_report  # noqa: E402,F401  (file size against the band)
+
+__all__ += ["format_storage_report", "prune_codes", "prune_codes_by_weight", "storage_report"]

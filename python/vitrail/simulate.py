@@ -273,8 +273,251 @@ def add_noise(Y, noise: Union[float, NoiseModel] = 0.01, seed: int = 0, model: s
     return _vitrail.add_noise(Y, nm, threads)
 
 
+# ------------------------------------------------------------------------------------------
+# Natural illumination (issue 4): time-lapses of the light behind a window, from real HDRIs or
+# Blender's sky model; see ``vitrail/simulate/sky.h`` for the model and its conventions.
+
+#: HDRIs shipped inside the bpy wheel (``bpy/5.0/datafiles/studiolights/world``).
+BUNDLED_HDRIS = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
+_SUN_MODES = ("auto", "add", "replace", "keep", "none")
+#: The default window: facing south, tilted 20° up (world axes +X east, +Y north, +Z up).
+WINDOW_NORMAL = (0.0, -0.9396926207859084, 0.3420201433256687)
+
+
+def bundled_hdri_dir() -> str:
+    """Folder of the HDRIs bundled with the bpy wheel (found without importing bpy)."""
+    import importlib.util
+    import os
+
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.origin:
+        raise FileNotFoundError("bundled HDRIs: the bpy package is not installed, so its studio lights are not "
+                                "available; pass hdri= a file path or an (H, W, 3) array")
+    return os.path.join(os.path.dirname(spec.origin), "5.0", "datafiles", "studiolights", "world")
+
+
+def hdri_path(name: str) -> str:
+    """Path of a bundled HDRI by name (one of :data:`BUNDLED_HDRIS`)."""
+    import os
+
+    if name not in BUNDLED_HDRIS:
+        raise ValueError(f"hdri: unknown bundled HDRI {name!r}; expected one of {list(BUNDLED_HDRIS)} or a file path")
+    path = os.path.join(bundled_hdri_dir(), name + ".exr")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"hdri: bundled HDRI {name!r} not found at {path}")
+    return path
+
+
+def load_hdri(hdri) -> _np.ndarray:
+    """An equirectangular HDRI as float32 ``(H, W, 3)``, row 0 at the top (the zenith).
+
+    ``hdri``: a bundled name (:data:`BUNDLED_HDRIS`), a file path (OpenEXR natively; other formats
+    through ``vitrail.read_image`` where available), or an array ``(H, W, 3)`` (or ``(H, W, 4)``,
+    alpha dropped).
+    """
+    import os
+
+    if isinstance(hdri, _np.ndarray):
+        arr = _np.asarray(hdri, dtype=_np.float32)
+        if arr.ndim != 3 or arr.shape[2] not in (3, 4):
+            raise ValueError(f"hdri: expected an (H, W, 3) array, got shape {arr.shape}")
+        return _np.ascontiguousarray(arr[..., :3])
+    if not isinstance(hdri, (str, os.PathLike)):
+        raise ValueError(f"hdri: expected a bundled name, a path or an array, got {type(hdri).__name__}")
+    path = os.fspath(hdri)
+    if path in BUNDLED_HDRIS:
+        path = hdri_path(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"hdri: {path!r} does not exist (bundled names: {list(BUNDLED_HDRIS)})")
+    if path.lower().endswith(".exr"):
+        return _vitrail.load_environment(path)
+    reader = getattr(_vitrail, "read_image", None)
+    if reader is None:
+        raise ValueError(f"hdri: {path!r} is not OpenEXR and this build has no image reader for other formats")
+    img = _np.asarray(reader(path), dtype=_np.float32)
+    if img.ndim == 2 or img.shape[2] == 1:
+        img = _np.repeat(img.reshape(img.shape[0], img.shape[1], 1), 3, axis=2)
+    return load_hdri(img)
+
+
+class FramesInfo(list):
+    """The per-frame dicts of :func:`natural_illumination`, plus the ensemble's ``metadata``.
+
+    Each frame: ``index, hours, solar_hour, day_of_year, sun_azimuth, sun_elevation, daylight,
+    colour_temperature, cloud_cover, turbidity, sun_irradiance, night, sun_behind, planted
+    ("night" / "sun_behind" / ""), offset (parallax, light px), mean_radiance (r, g, b)``.
+    ``metadata``: ``source, hdri, condition_number`` (median per channel of cond(L_n L_nᵀ) over
+    windows of ``condition_window``), ``condition`` (median/min/max per channel), options.
+    """
+
+    def __init__(self, frames=(), metadata=None):
+        super().__init__(frames)
+        self.metadata = dict(metadata or {})
+
+    def planted(self, kind: str):
+        """Indices of the frames planted as ``kind`` ("night" or "sun_behind")."""
+        return [f["index"] for f in self if f["planted"] == kind]
+
+
+def natural_illumination(light_size, frames: int = 105, *, hdri="sunrise", source: str = "hdri",
+                         days: float = 1.5, start_hour: float = 6.0, day_of_year: float = 172.0,
+                         latitude: float = 46.5, hours=(0.0, 24.0), normal=WINDOW_NORMAL, up=(0.0, 0.0, 1.0),
+                         fov: float = 60.0, rotation: float = 0.0, sun: str = "auto", sun_strength: float = 8.0,
+                         reference_elevation: float = 35.0, night_level: float = 1e-4, cloud_cover: float = 0.35,
+                         weather_variability: float = 0.5, turbidity: float = 3.0, cloud_scale: float = 1.5,
+                         wind_speed: float = 0.6, parallax: float = 0.5, channel_contrast=(1.0, 1.0, 1.0),
+                         night_frames=(), sun_behind_frames=(), seed: int = 0, channels: int = 3, samples: int = 4,
+                         condition_window: int = 9, sky_type: str = "MULTIPLE_SCATTERING", sky_size=(256, 128),
+                         sky_samples: int = 16, cache_dir=None, threads: int = 0, progress=None):
+    """A natural illumination ensemble: the light behind a window over a time-lapse.
+
+    Parameters
+    ----------
+    light_size : (W_l, H_l)
+        Light-plane size (``geometry.light_size``).
+    frames : int
+        P.
+    hdri : bundled name, path, array (H, W, 3) or None
+        The environment (``source="hdri"``): a static HDRI whose sky is modulated per frame
+        (daylight level and colour temperature from the sun's elevation relative to
+        ``reference_elevation``, clouds, aureole, sun disc). Ignored for ``"blender_sky"``;
+        None means ``source="blender_sky"``.
+    source : {"hdri", "blender_sky"}
+        ``"blender_sky"`` renders Blender's Sky Texture (``sky_type`` "MULTIPLE_SCATTERING" or
+        "HOSEK_WILKIE", ...) for each frame's sun with Cycles, ``sky_size`` pixels and
+        ``sky_samples`` samples, cached on disk (``cache_dir``; see :mod:`vitrail.blender_sky`).
+    days, start_hour, day_of_year, latitude, hours
+        The time-lapse: ``frames`` spread evenly over ``days`` days from ``start_hour`` (local
+        solar time), inside the daily shooting ``hours`` (from, to); (0, 24) includes the nights.
+    normal, up, fov, rotation
+        The window: it looks along ``normal`` (from the glass toward the scene behind it; world
+        axes +X east, +Y north, +Z up), with ``up``; ``fov`` (degrees) is the light plane's
+        horizontal field of view; ``rotation`` turns the HDRI about +Z (degrees, as Blender's).
+    sun : {"auto", "add", "replace", "keep", "none"}
+        "auto": the HDRI's own sun (if it has one) is clipped out and an analytic disc follows
+        the sun's path ("replace"); "add" keeps the map and adds the disc; "keep" leaves the map's
+        sun where it is; "none" has no sun.
+    sun_strength : float
+        Direct normal irradiance of the clear-sky sun at the zenith, in units of π × the map's
+        mean upper-hemisphere radiance (a clear day: 5-10).
+    night_level : float
+        Night radiance relative to the day.
+    cloud_cover, weather_variability, turbidity, cloud_scale, wind_speed
+        Weather: mean cover in [0, 1], how far cover and turbidity wander (smoothly, over hours),
+        haze of the sun's path (reddens a low sun), the cloud pattern's size and drift.
+    parallax : float
+        Amplitude (light px) of slow sub-pixel shifts of the environment.
+    channel_contrast : (r, g, b)
+        The conditioning knob: each frame's spatial detail about its mean is scaled per channel,
+        so a factor k raises that channel's window condition numbers by about 1/k².
+    night_frames, sun_behind_frames : sequences of int
+        Frames planted as night (sun at −20°) or with the sun inside the window's view.
+    seed : int
+        Every random choice (weather, clouds, parallax, planted suns) is a pure function of it.
+    channels : 1 or 3
+        1 gives the Rec.709 luminance.
+    samples : int
+        Stratified samples per light pixel and axis.
+    condition_window : int
+        Window (odd) of the Grams whose condition numbers are reported.
+    progress : callable(fraction) -> bool | None
+
+    Returns
+    -------
+    L : float32 (P, H_l, W_l, channels)
+        Scene-linear radiance in the map's units.
+    frames_info : FramesInfo
+        A list of per-frame dicts with ``.metadata`` (condition numbers per channel, source).
+    """
+    try:
+        w, h = (int(v) for v in light_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"natural_illumination: light_size must be (W_l, H_l), got {light_size!r}") from None
+    if channels not in (1, 3):
+        raise ValueError(f"natural_illumination: channels must be 1 or 3, got {channels}")
+    if sun not in _SUN_MODES:
+        raise ValueError(f"natural_illumination: sun must be one of {list(_SUN_MODES)}, got {sun!r}")
+    if int(seed) < 0:
+        raise ValueError(f"natural_illumination: seed must be >= 0, got {seed}")
+    opts = dict(frames=int(frames), days=float(days), start_hour=float(start_hour), day_of_year=float(day_of_year),
+                latitude=float(latitude), hours=tuple(float(v) for v in hours), normal=tuple(normal), up=tuple(up),
+                fov=float(fov), rotation=float(rotation), sun=sun, sun_strength=float(sun_strength),
+                reference_elevation=float(reference_elevation), night_level=float(night_level),
+                cloud_cover=float(cloud_cover), weather_variability=float(weather_variability),
+                turbidity=float(turbidity), cloud_scale=float(cloud_scale), wind_speed=float(wind_speed),
+                parallax=float(parallax), channel_contrast=tuple(float(v) for v in channel_contrast),
+                night_frames=[int(i) for i in night_frames], sun_behind_frames=[int(i) for i in sun_behind_frames],
+                seed=int(seed), samples=int(samples), threads=int(threads))
+    if source == "hdri" and hdri is None:
+        source = "blender_sky"  # no map given: Blender's physical sky model
+    if source == "hdri":
+        env = load_hdri(hdri)
+        L, info, cond, window = _vitrail.natural_illumination(env, (w, h), opts, int(condition_window), progress)
+        hdri_name = hdri if isinstance(hdri, str) else ("array" if isinstance(hdri, _np.ndarray) else str(hdri))
+    elif source == "blender_sky":
+        from . import blender_sky
+
+        schedule = _vitrail.natural_schedule(opts)
+        skies = [blender_sky.render_sky(f["sun_elevation"], f["sun_azimuth"], sky_type=sky_type, size=sky_size,
+                                        samples=sky_samples, turbidity=f["turbidity"], cache_dir=cache_dir)
+                 for f in schedule]
+        L, info, cond, window = _vitrail.natural_illumination_skies(skies, (w, h), opts, int(condition_window),
+                                                                    progress)
+        hdri_name = f"blender:{sky_type}"
+    else:
+        raise ValueError(f"natural_illumination: source must be 'hdri' or 'blender_sky', got {source!r}")
+    if channels == 1:
+        L = _np.ascontiguousarray((L @ _np.array([0.2126, 0.7152, 0.0722], _np.float32))[..., None])
+        cond = _vitrail.window_condition_numbers(L, int(window))
+    names = ("R", "G", "B") if channels == 3 else ("Y",)
+    meta = dict(source=source, hdri=hdri_name, condition_window=int(window),
+                condition_number={n: c["median"] for n, c in zip(names, cond)},
+                condition={n: c for n, c in zip(names, cond)}, options=opts)
+    return L, FramesInfo(info, meta)
+
+
+def condition_numbers(L, window: int = 9, max_windows: int = 64):
+    """Per-channel condition numbers of the window Grams L_n L_nᵀ of an ensemble ``(P, H, W, C)``:
+    a list of ``{median, min, max, windows}`` (singular windows count as 1e16)."""
+    return _vitrail.window_condition_numbers(L, int(window), int(max_windows))
+
+
+def sky_hdri(sun_elevation: float = 35.0, sun_azimuth: float = 180.0, *, source: str = "blender_sky",
+             hdri="sunrise", sky_type: str = "MULTIPLE_SCATTERING", size=(256, 128), samples: int = 16,
+             turbidity: float = 3.0, cache_dir=None) -> _np.ndarray:
+    """An equirectangular sky ``(H, W, 3)`` for one sun position (degrees; azimuth from north
+    toward east): Blender's Sky Texture rendered with Cycles (``source="blender_sky"``, cached on
+    disk), or a bundled/given HDRI (``source="hdri"``) returned as loaded."""
+    if source == "blender_sky":
+        from . import blender_sky
+
+        return blender_sky.render_sky(float(sun_elevation), float(sun_azimuth), sky_type=sky_type, size=size,
+                                      samples=samples, turbidity=turbidity, cache_dir=cache_dir)
+    if source == "hdri":
+        return load_hdri(hdri)
+    raise ValueError(f"sky_hdri: source must be 'blender_sky' or 'hdri', got {source!r}")
+
+
+def light_plane(hdri, light_size, *, normal=WINDOW_NORMAL, up=(0.0, 0.0, 1.0), fov: float = 60.0,
+                rotation: float = 0.0, samples: int = 4, offset=(0.0, 0.0)) -> _np.ndarray:
+    """The light plane ``(H_l, W_l, 3)`` behind a window, sampled from an equirectangular map
+    (no time-lapse: the map as it is). See :func:`natural_illumination` for the window keywords."""
+    env = load_hdri(hdri)
+    w, h = (int(v) for v in light_size)
+    return _vitrail.sample_light_plane(env, (w, h), tuple(normal), tuple(up), float(fov), float(rotation),
+                                       int(samples), tuple(float(v) for v in offset))
+
+
+def solar_position(day_of_year: float, solar_hour: float, latitude: float):
+    """(azimuth, elevation) of the sun in degrees (azimuth from north toward east)."""
+    return _vitrail.solar_position(float(day_of_year), float(solar_hour), float(latitude))
+
+
+
 __all__ = [
     "BUBBLE", "CORROSION", "GLASS", "GlassLayout", "GlassMaterial", "LABELS", "LEAD", "NoiseModel", "PAINT",
     "PatternKind", "SimulatedGlass", "add_noise", "glass", "hadamard_order", "layout", "material", "noise_model",
     "observe", "patterns",
 ]
+__all__ += ["BUNDLED_HDRIS", "FramesInfo", "condition_numbers", "hdri_path", "light_plane", "load_hdri",
+            "natural_illumination", "sky_hdri", "solar_position"]

@@ -14,58 +14,20 @@
 #include <vector>
 
 #include "vitrail/model/error.h"
+#include "vitrail/solvers/cholesky_update.h"
 #include "vitrail/solvers/dense.h"
 #include "vitrail/solvers/detail/l1ball_kernels.h"
 #include "vitrail/solvers/l1ball.h"
 #include "vitrail/solvers/nnls.h"
+#include "alloc_counter.h"
 
 using namespace vitrail;
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
 
-// ---------------------------------------------------------------------------------------------
-// Allocation counter. Eigen allocates through std::malloc (not operator new), so counting
-// operator new would miss it: the test executable interposes malloc and forwards to glibc's.
-// Weak, like test_learning.cpp's: one executable holds one malloc, so at most one file's
-// counter is live; the test probes it and skips when it is another file's (or a sanitizer's).
-#if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
-#define VITRAIL_L1_COUNT_MALLOC 1
-namespace {
-std::atomic<bool> gCountMalloc{false};
-std::atomic<long> gMallocCalls{0};
-}  // namespace
-extern "C" void* __libc_malloc(std::size_t);
-extern "C" __attribute__((weak)) void* malloc(std::size_t n) {
-  if (gCountMalloc.load(std::memory_order_relaxed)) gMallocCalls.fetch_add(1, std::memory_order_relaxed);
-  return __libc_malloc(n);
-}
-#endif
-
 namespace {
 
-struct AllocationCounter {
-  long start;
-  AllocationCounter() {
-#ifdef VITRAIL_L1_COUNT_MALLOC
-    start = gMallocCalls.load();
-    gCountMalloc = true;
-#else
-    start = 0;
-#endif
-  }
-  long count() const {
-#ifdef VITRAIL_L1_COUNT_MALLOC
-    return gMallocCalls.load() - start;
-#else
-    return 0;
-#endif
-  }
-  ~AllocationCounter() {
-#ifdef VITRAIL_L1_COUNT_MALLOC
-    gCountMalloc = false;
-#endif
-  }
-};
+using vitrail::test::AllocationCounter;
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
@@ -622,16 +584,7 @@ TEST(L1BallFactored, SmallCacheStillExact) {
 }
 
 TEST(L1Ball, SolveDoesNotAllocate) {
-#ifndef VITRAIL_L1_COUNT_MALLOC
-  GTEST_SKIP() << "allocation counting needs glibc without sanitizers";
-#else
-  {
-    AllocationCounter probe;
-    volatile void* p = std::malloc(16);
-    std::free((void*)p);
-    if (probe.count() == 0)
-      GTEST_SKIP() << "this file's malloc counter is not the active one (another test file's or a sanitizer's is)";
-  }
+  if (!vitrail::test::mallocCounterActive()) GTEST_SKIP() << "allocation counting needs glibc without sanitizers";
   std::mt19937 rng(24);
   std::uniform_real_distribution<double> u01;
   const Problem p = randomProblem(90, 12, rng, 1);
@@ -673,7 +626,6 @@ TEST(L1Ball, SolveDoesNotAllocate) {
     EXPECT_GT(counter.count(), 0);
     (void)tmp;
   }
-#endif
 }
 
 TEST(L1Ball, FallbackWhenTheSupportLimitIsHit) {
@@ -718,7 +670,7 @@ TEST(L1BallKernels, CappedSimplexProjection) {
   }
 }
 
-TEST(L1BallKernels, CholeskySolves) {
+TEST(CholeskyUpdate, SolvesMatchEigen) {
   std::mt19937 rng(28);
   std::normal_distribution<double> n01;
   for (int n : {1, 2, 5, 13}) {
@@ -734,19 +686,19 @@ TEST(L1BallKernels, CholeskySolves) {
     VectorXd r(n);
     for (int i = 0; i < n; ++i) r[i] = n01(rng);
     VectorXd z = r;
-    detail::cholSolve(L.data(), n, lda, z.data());
+    dense::choleskySolve(L.data(), n, lda, z.data());
     EXPECT_LE((H * z - r).norm(), 1e-10 * r.norm() * H.norm() * z.norm() / std::max(1e-300, r.norm()) + 1e-12);
     // Backward half: Lᵀ z = r.
     MatrixXd Lm = MatrixXd::Zero(n, n);
     for (int j = 0; j < n; ++j)
       for (int i = j; i < n; ++i) Lm(i, j) = L[j * lda + i];
     VectorXd w = r;
-    detail::cholSolveBackward(L.data(), n, lda, w.data());
+    dense::choleskySolveBackward(L.data(), n, lda, w.data());
     EXPECT_LE((Lm.transpose() * w - r).norm(), 1e-12 * (1 + Lm.norm() * w.norm()));
   }
 }
 
-TEST(L1BallKernels, CholeskyAppendAndDelete) {
+TEST(CholeskyUpdate, AppendAndRemoveMatchRefactorisation) {
   std::mt19937 rng(27);
   std::normal_distribution<double> n01;
   const int n = 9, lda = 12;
@@ -757,13 +709,13 @@ TEST(L1BallKernels, CholeskyAppendAndDelete) {
   std::vector<double> L(lda * lda, 0.0), h(n);
   for (int k = 0; k < n; ++k) {
     for (int i = 0; i < k; ++i) h[i] = H(i, k);
-    ASSERT_TRUE(detail::cholAppendRow(L.data(), k, lda, h.data(), H(k, k), 1e-13));
+    ASSERT_TRUE(dense::choleskyAppend(L.data(), k, lda, h.data(), H(k, k), 1e-13));
   }
   std::vector<int> keep(n);
   for (int i = 0; i < n; ++i) keep[i] = i;
   for (int p : {3, 0, 5}) {
     const int k = int(keep.size());
-    detail::cholDeleteVariable(L.data(), k, lda, p);
+    dense::choleskyRemove(L.data(), k, lda, p);
     keep.erase(keep.begin() + p);
     MatrixXd Lk = MatrixXd::Zero(k - 1, k - 1);
     for (int j = 0; j < k - 1; ++j)
@@ -776,5 +728,5 @@ TEST(L1BallKernels, CholeskyAppendAndDelete) {
   }
   // A duplicated column is refused.
   for (int i = 0; i < int(keep.size()); ++i) h[i] = H(keep[i], keep[1]);
-  EXPECT_FALSE(detail::cholAppendRow(L.data(), int(keep.size()), lda, h.data(), H(keep[1], keep[1]), 1e-13));
+  EXPECT_FALSE(dense::choleskyAppend(L.data(), int(keep.size()), lda, h.data(), H(keep[1], keep[1]), 1e-13));
 }

@@ -22,32 +22,14 @@
 #include "vitrail/solvers/dense.h"
 #include "vitrail/solvers/homotopy.h"
 #include "vitrail/solvers/nnls.h"
+#include "alloc_counter.h"
 
 using namespace vitrail;
 
-// ---- counting heap allocations of this thread: malloc interposition (Eigen allocates through
-// malloc, not operator new). Weak, so that another test file may bring its own; the test checks
-// that this one is the active one and skips otherwise. Not under sanitizers (they interpose
-// malloc themselves). ----
-namespace {
-thread_local bool tCounting = false;
-thread_local long tAllocations = 0;
-}  // namespace
-#if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
-extern "C" void* __libc_malloc(std::size_t);
-extern "C" __attribute__((weak)) void* malloc(std::size_t n) {
-  if (tCounting) ++tAllocations;
-  return __libc_malloc(n);
-}
-#endif
-
 namespace {
 
-struct AllocationCounter {
-  AllocationCounter() { tAllocations = 0, tCounting = true; }
-  ~AllocationCounter() { tCounting = false; }
-  long count() const { return tAllocations; }
-};
+// Counting heap allocations of this thread: the malloc interposer shared with test_l1ball.cpp.
+using vitrail::test::AllocationCounter;
 
 // Random non-negative dictionary, atoms as columns (ν × K), unit l2 norm.
 Eigen::MatrixXd randomAtoms(int nu, int K, std::mt19937& rng, double density = 0.5) {
@@ -261,13 +243,7 @@ TEST(Homotopy, TrivialAndDegenerateCases) {
 }
 
 TEST(Homotopy, SolveAllocatesNothing) {
-  {
-    AllocationCounter probe;
-    volatile void* p = std::malloc(16);
-    std::free((void*)p);
-    if (probe.count() == 0)
-      GTEST_SKIP() << "this file's malloc counter is not the active one (another test file's or a sanitizer's is)";
-  }
+  if (!vitrail::test::mallocCounterActive()) GTEST_SKIP() << "allocation counting needs glibc without sanitizers";
   std::mt19937 rng(7);
   const Eigen::MatrixXd D = randomAtoms(81, 300, rng, 0.2);
   HomotopySolver s;

@@ -19,6 +19,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <exception>
+#include <functional>
 #include <limits>
 #include <memory>
 
@@ -87,9 +89,9 @@ Imf::Header partHeader(const char* name, const std::string& type, int width, int
   return h;
 }
 
-void addGlobalAttributes(Imf::Header& h, const Ltm& ltm, const LtmFileOptions& o, const char* op) {
-  const BandGeometry& g = ltm.geometry();
-  const bool coded = ltm.kind() == LtmKind::Coded;
+void addGlobalAttributes(Imf::Header& h, const LtmStreamHeader& d, const LtmFileOptions& o, const char* op) {
+  const BandGeometry& g = d.geometry;
+  const bool coded = d.kind == LtmKind::Coded;
   h.insert("vitrail:formatVersion", Imf::IntAttribute(kLtmFormatVersion));
   h.insert("vitrail:libraryVersion", Imf::StringAttribute(version()));
   h.insert("vitrail:kind", Imf::StringAttribute(coded ? "coded" : "banded"));
@@ -104,16 +106,16 @@ void addGlobalAttributes(Imf::Header& h, const Ltm& ltm, const LtmFileOptions& o
     h.insert("vitrail:cameraToLight",
              Imf::M33dAttribute(Imath::M33d(m[0], m[3], 0, m[1], m[4], 0, m[2], m[5], 1)));
   }
-  h.insert("vitrail:coupling", Imf::StringAttribute(couplingName(ltm.coupling())));
-  h.insert("vitrail:channels", Imf::IntAttribute(ltm.channels()));
+  h.insert("vitrail:coupling", Imf::StringAttribute(couplingName(d.coupling)));
+  h.insert("vitrail:channels", Imf::IntAttribute(d.channels));
   h.insert("vitrail:colorSpace",
-           Imf::StringAttribute(metaText(ltm.metadata(), "color_space", o.colorSpace, "Linear Rec.709")));
-  h.insert("vitrail:units", Imf::StringAttribute(metaText(ltm.metadata(), "units", o.units, "relative transmittance")));
+           Imf::StringAttribute(metaText(d.metadata, "color_space", o.colorSpace, "Linear Rec.709")));
+  h.insert("vitrail:units", Imf::StringAttribute(metaText(d.metadata, "units", o.units, "relative transmittance")));
   if (coded) {
-    h.insert("vitrail:atomCount", Imf::IntAttribute(ltm.atoms().count));
-    h.insert("vitrail:atomWindow", Imf::IntAttribute(ltm.atoms().window));
-    h.insert("vitrail:maxShift", Imf::IntAttribute(ltm.atomOffset()));
-    setInt64(h, "vitrail:termCount", std::int64_t(ltm.terms().size()));
+    h.insert("vitrail:atomCount", Imf::IntAttribute(d.atoms->count));
+    h.insert("vitrail:atomWindow", Imf::IntAttribute(d.atoms->window));
+    h.insert("vitrail:maxShift", Imf::IntAttribute((g.window() - d.atoms->window) / 2));
+    setInt64(h, "vitrail:termCount", std::int64_t(d.terms));
   }
   std::string comment = detail::concat(
       "VITRAIL light transport matrix (", coded ? "coded" : "banded", "), camera ", g.camera().width, "x",
@@ -123,16 +125,21 @@ void addGlobalAttributes(Imf::Header& h, const Ltm& ltm, const LtmFileOptions& o
             : "Part 'band': camera pixel (x, y)'s window cell (i, j) at mosaic pixel (x*w+j, y*w+i).",
       " See docs/ltm_file_format.md.");
   Imf::addComments(h, comment);
-  writeMetadata(h, ltm.metadata(), op);
+  writeMetadata(h, d.metadata, op);
 }
 
-void writeBand(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
+// Camera rows [y0, y1) of the LTM being written, over the whole width: an LTM whose row
+// (y - rowOffset) is camera row y. saveLtm hands out the whole LTM (offset 0); the streamed
+// writer asks its source for one strip of file tiles at a time.
+using StripAccess = std::function<const Ltm&(int y0, int y1, int& rowOffset)>;
+
+void writeBand(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const StripAccess& strips) {
   Imf::TiledOutputPart part(out, 0);
-  const BandGeometry& g = ltm.geometry();
+  const BandGeometry& g = d.geometry;
   const int w = g.window(), nu = g.nu(), W = g.camera().width;
   const int MW = W * w, MH = g.camera().height * w;
-  const auto chans = bandChannels(ltm.channels(), ltm.coupling());
-  const int nch = int(chans.size()), S = ltm.slots();
+  const auto chans = bandChannels(d.channels, d.coupling);
+  const int nch = int(chans.size()), S = d.coupling == Coupling::Coupled ? d.channels : 1;
   const int th = part.tileYSize();
   std::vector<float> buf(std::size_t(MW) * th * nch);
   Imf::FrameBuffer fb;
@@ -143,11 +150,13 @@ void writeBand(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
   part.setFrameBuffer(fb);
   for (int ty = 0; ty < part.numYTiles(); ++ty) {
     const int Y0 = ty * th, rows = std::min(th, MH - Y0);
+    int offset = 0;
+    const Ltm& strip = strips(Y0 / w, (Y0 + rows - 1) / w + 1, offset);
     for (int r = 0; r < rows; ++r) {
       const int Y = Y0 + r, y = Y / w, i = Y % w;
       float* line = buf.data() + std::size_t(r) * MW * nch;
       for (int x = 0; x < W; ++x) {
-        const float* px = ltm.weights(x, y, 0);  // [c][s][i][j]
+        const float* px = strip.weights(x, y - offset, 0);  // [c][s][i][j]
         for (int j = 0; j < w; ++j)
           for (int k = 0; k < nch; ++k)
             line[std::size_t(x * w + j) * nch + k] = px[std::size_t(chans[k].c * S + chans[k].s) * nu + i * w + j];
@@ -157,21 +166,19 @@ void writeBand(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
   }
 }
 
-void writeCodes(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
+void writeCodes(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const StripAccess& strips) {
   Imf::DeepTiledOutputPart part(out, 0);
-  const BandGeometry& g = ltm.geometry();
-  const int W = g.camera().width, H = g.camera().height, CS = ltm.channels() * ltm.slots();
+  const BandGeometry& g = d.geometry;
+  const int S = d.coupling == Coupling::Coupled ? d.channels : 1;
+  const int W = g.camera().width, H = g.camera().height, CS = d.channels * S;
   const int th = part.tileYSize();
-  const auto& rs = ltm.rowStarts();
-  const CodeTerm* terms = ltm.terms().data();
   static const CodeTerm kNone{};
-  if (!terms) terms = &kNone;
   const std::size_t px = std::size_t(W) * th;
   std::vector<unsigned> counts(px);
   std::vector<char*> pAtom(px), pDx(px), pDy(px), pRow(px), pWeight(px);
   std::vector<unsigned> atom, row;
   std::vector<Imath::half> atomHalf, dx, dy;
-  const bool halfAtoms = ltm.atoms().count <= kHalfAtoms;
+  const bool halfAtoms = d.atoms->count <= kHalfAtoms;
   Imf::DeepFrameBuffer fb;
   const std::size_t ps = sizeof(char*), ys = sizeof(char*) * std::size_t(W);
   fb.insertSampleCountSlice(Imf::Slice(Imf::UINT, reinterpret_cast<char*>(counts.data()), sizeof(unsigned),
@@ -190,7 +197,13 @@ void writeCodes(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
   part.setFrameBuffer(fb);
   for (int ty = 0; ty < part.numYTiles(); ++ty) {
     const int y0 = ty * th, y1 = std::min(H, y0 + th);
-    const std::uint64_t e0 = rs[ltm.rowIndex(0, y0, 0)], e1 = rs[ltm.rowIndex(W - 1, y1 - 1, 0) + CS];
+    int offset = 0;
+    const Ltm& strip = strips(y0, y1, offset);
+    const auto& rs = strip.rowStarts();
+    const CodeTerm* terms = strip.terms().data();
+    if (!terms) terms = &kNone;
+    const std::uint64_t e0 = rs[strip.rowIndex(0, y0 - offset, 0)];
+    const std::uint64_t e1 = rs[strip.rowIndex(W - 1, y1 - 1 - offset, 0) + CS];
     const std::size_t n = std::size_t(e1 - e0) + 1;  // +1: valid pointers for empty pixels
     if (halfAtoms) atomHalf.assign(n, Imath::half(0.f));
     else atom.assign(n, 0);
@@ -199,7 +212,7 @@ void writeCodes(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
     dy.assign(n, Imath::half(0.f));
     for (int y = y0; y < y1; ++y)
       for (int x = 0; x < W; ++x) {
-        const std::size_t r0 = ltm.rowIndex(x, y, 0), p = std::size_t(y - y0) * W + x;
+        const std::size_t r0 = strip.rowIndex(x, y - offset, 0), p = std::size_t(y - y0) * W + x;
         const std::uint64_t first = rs[r0] - e0;
         const std::uint64_t count = rs[r0 + CS] - rs[r0];
         require(count <= std::numeric_limits<int>::max(), "saveLtm: pixel (", x, ", ", y, ") has too many terms");
@@ -222,72 +235,162 @@ void writeCodes(Imf::MultiPartOutputFile& out, const Ltm& ltm) {
   }
 }
 
-void checkSavable(const Ltm& ltm, const LtmFileOptions& o) {
-  require(ltm.channels() >= 1, "saveLtm: the LTM is empty");
-  require(o.mosaicTile >= 1 && o.mosaicTile <= 1024, "saveLtm: mosaicTile must be in [1, 1024], got ", o.mosaicTile);
-  require(o.codeTile >= 1 && o.codeTile <= 1024, "saveLtm: codeTile must be in [1, 1024], got ", o.codeTile);
-  const BandGeometry& g = ltm.geometry();
+void checkSavable(const LtmStreamHeader& d, const LtmFileOptions& o, const char* op) {
+  require(d.channels >= 1, op, ": the LTM is empty");
+  require(o.mosaicTile >= 1 && o.mosaicTile <= 1024, op, ": mosaicTile must be in [1, 1024], got ", o.mosaicTile);
+  require(o.codeTile >= 1 && o.codeTile <= 1024, op, ": codeTile must be in [1, 1024], got ", o.codeTile);
+  const BandGeometry& g = d.geometry;
   require(std::int64_t(g.camera().width) * g.window() < kMaxDimension &&
               std::int64_t(g.camera().height) * g.window() < kMaxDimension,
-          "saveLtm: ", g.describe(), " is too large for one file (the band mosaic would exceed 2^30 pixels a side); "
+          op, ": ", g.describe(), " is too large for one file (the band mosaic would exceed 2^30 pixels a side); "
           "save it as blocks");
-  require(ltm.channels() <= 64, "saveLtm: at most 64 channels, got ", ltm.channels());
+  require(d.channels <= 64, op, ": at most 64 channels, got ", d.channels);
+  if (d.kind == LtmKind::Coded) {
+    require(d.atoms != nullptr && d.atoms->count >= 1, op, ": a coded LTM needs its atoms");
+    require(g.window() >= d.atoms->window && (g.window() - d.atoms->window) % 2 == 0, op, ": window ", g.window(),
+            " cannot hold ", d.atoms->window, "x", d.atoms->window, " atoms");
+  }
 }
 
-}  // namespace
-
-void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
-  const char* op = "saveLtm";
-  checkSavable(ltm, o);
-  const BandGeometry& g = ltm.geometry();
-  const bool coded = ltm.kind() == LtmKind::Coded;
+// Builds the headers, writes the parts through `strips`, commits atomically.
+void writeLtmFile(const LtmStreamHeader& d, const StripAccess& strips, const std::string& path,
+                  const LtmFileOptions& o, const char* op, const std::function<void()>& beforeCommit) {
+  checkSavable(d, o, op);
+  const BandGeometry& g = d.geometry;
+  const bool coded = d.kind == LtmKind::Coded;
   // Everything that can be refused is refused before the temporary file exists.
   std::vector<Imf::Header> headers;
   if (!coded) {
     const int w = g.window();
     Imf::Header h = partHeader("band", Imf::TILEDIMAGE, g.camera().width * w, g.camera().height * w,
                                mosaicTileEdge(o.mosaicTile, w), o);
-    for (const auto& ch : bandChannels(ltm.channels(), ltm.coupling())) h.channels().insert(ch.name, Imf::Channel(Imf::FLOAT));
-    addGlobalAttributes(h, ltm, o, op);
+    for (const auto& ch : bandChannels(d.channels, d.coupling)) h.channels().insert(ch.name, Imf::Channel(Imf::FLOAT));
+    addGlobalAttributes(h, d, o, op);
     headers.push_back(std::move(h));
   } else {
     Imf::Header h = partHeader("codes", Imf::DEEPTILE, g.camera().width, g.camera().height, o.codeTile, o);
     // HALF holds every integer up to 2048 exactly and compresses better than UINT.
-    h.channels().insert("atom", Imf::Channel(ltm.atoms().count <= kHalfAtoms ? Imf::HALF : Imf::UINT));
+    h.channels().insert("atom", Imf::Channel(d.atoms->count <= kHalfAtoms ? Imf::HALF : Imf::UINT));
     h.channels().insert("dx", Imf::Channel(Imf::HALF));
     h.channels().insert("dy", Imf::Channel(Imf::HALF));
     h.channels().insert("row", Imf::Channel(Imf::UINT));
     h.channels().insert("weight", Imf::Channel(Imf::FLOAT));
-    addGlobalAttributes(h, ltm, o, op);
-    const AtomSet& a = ltm.atoms();
-    Imf::Header d = atomMosaicHeader(a.count, a.window, o);
-    writeMetadata(d, a.metadata, op);
+    addGlobalAttributes(h, d, o, op);
+    const AtomSet& a = *d.atoms;
+    Imf::Header dh = atomMosaicHeader(a.count, a.window, o);
+    writeMetadata(dh, a.metadata, op);
     // Multi-part files share one display window.
-    d.displayWindow() = h.displayWindow();
+    dh.displayWindow() = h.displayWindow();
     headers.push_back(std::move(h));
-    headers.push_back(std::move(d));
+    headers.push_back(std::move(dh));
   }
 
   for (Imf::Header& h : headers) signHeader(h);
 
   AtomicFile file(path, op);
+  std::exception_ptr sourceError;  // the strip source's own exception, passed on unchanged
+  const StripAccess guarded = [&](int y0, int y1, int& offset) -> const Ltm& {
+    try {
+      return strips(y0, y1, offset);
+    } catch (...) {
+      sourceError = std::current_exception();
+      throw;
+    }
+  };
   try {
     {
       Imf::MultiPartOutputFile out(file.stream(), headers.data(), int(headers.size()), false, Imf::globalThreadCount());
       if (coded) {
-        writeCodes(out, ltm);
-        writeAtomMosaic(out, 1, ltm.atoms().count, ltm.atoms().window, ltm.atoms().atoms.data());
+        writeCodes(out, d, guarded);
+        writeAtomMosaic(out, 1, d.atoms->count, d.atoms->window, d.atoms->atoms.data());
       } else {
-        writeBand(out, ltm);
+        writeBand(out, d, guarded);
       }
     }  // the destructor writes the offset tables (and swallows their errors: commit() checks)
+    if (beforeCommit) {
+      try {
+        beforeCommit();
+      } catch (...) {
+        sourceError = std::current_exception();
+        throw;
+      }
+    }
     file.commit();
   } catch (const IoError&) {
     throw;
   } catch (const std::exception& e) {
+    if (sourceError) std::rethrow_exception(sourceError);
     file.checkWrites();
     throw Error(detail::concat(op, ": cannot write '", path, "': ", e.what()));
   }
+}
+
+}  // namespace
+
+LtmStreamHeader streamHeaderOf(const Ltm& ltm) {
+  LtmStreamHeader d;
+  d.kind = ltm.kind();
+  d.geometry = ltm.geometry();
+  d.channels = ltm.channels();
+  d.coupling = ltm.coupling();
+  if (ltm.kind() == LtmKind::Coded) {
+    d.atoms = ltm.atomSet();
+    d.terms = ltm.terms().size();
+  }
+  d.metadata = ltm.metadata();
+  return d;
+}
+
+void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
+  require(ltm.channels() >= 1, "saveLtm: the LTM is empty");
+  const StripAccess whole = [&](int, int, int& offset) -> const Ltm& {
+    offset = 0;
+    return ltm;
+  };
+  writeLtmFile(streamHeaderOf(ltm), whole, path, o, "saveLtm", nullptr);
+}
+
+void saveLtmStreamed(const LtmStreamHeader& d, const LtmStripSource& source, const std::string& path,
+                     const LtmFileOptions& o) {
+  const char* op = "saveLtmStreamed";
+  require(bool(source), op, ": no strip source");
+  const BandGeometry& g = d.geometry;
+  const int W = g.camera().width;
+  Ltm strip;
+  std::uint64_t terms = 0;
+  int nextRow = 0;
+  // Each strip is checked against the header: a wrong strip must not become a valid-looking file.
+  const StripAccess access = [&](int y0, int y1, int& offset) -> const Ltm& {
+    strip = source(y0, y1);
+    const BandGeometry& sg = strip.geometry();
+    require(strip.kind() == d.kind && strip.channels() == d.channels && strip.coupling() == d.coupling, op,
+            ": the strip of rows [", y0, ", ", y1, ") is not a ", d.kind == LtmKind::Coded ? "coded" : "banded", " ",
+            d.channels, "-channel LTM of the header's coupling");
+    require(sg.camera().width == W && sg.camera().height == y1 - y0 && sg.light() == g.light() &&
+                sg.window() == g.window(),
+            op, ": the strip of rows [", y0, ", ", y1, ") has ", sg.describe(), ", expected ", W, "x", y1 - y0,
+            " camera pixels on the header's light plane and window");
+    require(y0 == nextRow, op, ": strips must come in order (asked for row ", y0, " after ", nextRow, ")");
+    for (int y = y0; y < y1; ++y)
+      for (int x = 0; x < W; ++x)
+        require(sg.anchor(x, y - y0) == g.anchor(x, y), op, ": the strip's window of camera pixel (", x, ", ", y,
+                ") is not the header geometry's");
+    if (d.kind == LtmKind::Coded) {
+      const AtomSet& a = strip.atoms();
+      require(&a == d.atoms.get() || (a.count == d.atoms->count && a.window == d.atoms->window && a.atoms == d.atoms->atoms),
+              op, ": the strip of rows [", y0, ", ", y1, ") refers to other atoms than the header");
+      terms += strip.terms().size();
+    }
+    nextRow = y1;
+    offset = y0;
+    return strip;
+  };
+  const auto checkTotals = [&] {
+    require(nextRow == g.camera().height, op, ": only rows [0, ", nextRow, ") were written");
+    require(d.kind != LtmKind::Coded || terms == d.terms, op, ": the header announced ", d.terms,
+            " code terms but the strips held ", terms);
+  };
+  writeLtmFile(d, access, path, o, op, checkTotals);
 }
 
 // ----------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/recovery/banded.h"
 
+#include <Eigen/Cholesky>
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -22,6 +23,28 @@ void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& g,
   require(Y.channels >= 1, who, ": observations have no channel");
   require(L.channels == Y.channels || L.channels == 1, who, ": illuminations have ", L.channels,
           " channel(s) and observations ", Y.channels, "; they must match, or the light must have 1 (white)");
+  const std::size_t values = std::size_t(L.count) * L.frameStride();
+  require(std::any_of(L.data, L.data + values, [](float v) { return v != 0.f; }), who, ": every illumination is zero (",
+          L.count, " frame(s)): no light reached the glass, so nothing can be recovered");
+}
+
+int distinctFrames(ConstStackView L) {
+  const std::size_t n = L.frameStride();
+  std::vector<std::uint64_t> hash(L.count);
+  for (int p = 0; p < L.count; ++p) {
+    std::uint64_t h = 1469598103934665603ull;  // FNV-1a over the frame's bytes
+    const auto* bytes = reinterpret_cast<const unsigned char*>(L.data + p * n);
+    for (std::size_t i = 0; i < n * sizeof(float); ++i) h = (h ^ bytes[i]) * 1099511628211ull;
+    hash[p] = h;
+  }
+  int distinct = 0;
+  for (int p = 0; p < L.count; ++p) {
+    bool repeat = false;
+    for (int q = 0; q < p && !repeat; ++q)
+      repeat = hash[q] == hash[p] && std::equal(L.data + p * n, L.data + (p + 1) * n, L.data + q * n);
+    distinct += !repeat;
+  }
+  return distinct;
 }
 
 void addWarning(Ltm& ltm, const std::string& text) {
@@ -37,17 +60,23 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const LightSeries light(L, "recover_banded");
   const WindowGroups groups(g);
   const int P = Y.count, C = Y.channels, nu = g.nu();
-  const bool underdetermined = P <= nu;
+  const int distinct = distinctFrames(L);  // repeated frames add no information
+  const bool underdetermined = distinct <= nu;
 
+  // Condition number of L_n above which (7) is exact but useless: 0.1% noise may reach the size
+  // of the signal (measured: natural light, P = 104 > nu, 3.9 dB with no other flag).
+  constexpr double kIllConditioned = 1e3, kSingular = 1e30;
   Ltm ltm = Ltm::zeros(g, C);
   std::atomic<std::int64_t> grams{0}, solves{0}, failures{0}, fallbacks{0}, missing{0}, factorisations{0};
-  double maxKkt = 0;
+  std::atomic<std::int64_t> illConditioned{0};
+  double maxKkt = 0, maxCondition = 0;
   std::mutex kktMutex;
   ProgressTracker progress(g.cameraPixels(), opt.progress);
 
   struct Workspace {
     WindowFit fit;
     NnlsSolver solver, scratch;
+    Eigen::LLT<Eigen::MatrixXd> chol;  // of the window Gram, for its condition estimate
     Eigen::VectorXd y, b, x;
     std::vector<Eigen::VectorXd> previous;  // last solution per channel, in window-cell order
     std::vector<char> finite;
@@ -66,7 +95,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     if (progress.cancelled()) return;
     Workspace& w = ws[t];
     for (auto& p : w.previous) p.setZero();
-    double localKkt = 0;
+    double localKkt = 0, localCondition = 0;
     std::int64_t pixelsDone = 0;
     for (const WindowGroup& grp : groups.row(row)) {
       w.fit.setWindow(g, grp.anchor);
@@ -76,6 +105,17 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
         w.fit.gatherLight(light, plane);
         w.solver.compute(w.fit.gram());
         ++grams;
+        if (!underdetermined && n > 0) {
+          // κ(L_n) = κ(R) for G = RᵀR, bounded below by max r_ii / min r_ii: a cheap estimate (a
+          // quarter of an eigen-decomposition) that never over-states; a breakdown is singular.
+          w.chol.compute(w.fit.gram());
+          const Eigen::VectorXd r = w.chol.matrixLLT().diagonal();
+          const double lo = r.minCoeff(), hi = r.maxCoeff();
+          const double kappa =
+              w.chol.info() == Eigen::Success && lo > 0 ? std::min(kSingular, hi / lo) : kSingular;
+          if (kappa > kIllConditioned) ++illConditioned;
+          localCondition = std::max(localCondition, kappa);
+        }
         for (int k = 0; k < grp.count; ++k) {
           const std::int64_t pix = groups.pixel(grp, k);
           const int px = int(pix % g.camera().width), py = int(pix / g.camera().width);
@@ -117,6 +157,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     progress.advance(pixelsDone);
     std::lock_guard<std::mutex> lock(kktMutex);
     maxKkt = std::max(maxKkt, localKkt);
+    maxCondition = std::max(maxCondition, localCondition);
   });
   progress.finish();
   progress.throwIfCancelled("recover_banded");
@@ -126,6 +167,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["patterns"] = std::int64_t(P);
   md["window"] = std::int64_t(g.window());
   md["underdetermined"] = std::int64_t(underdetermined);
+  md["distinct_frames"] = std::int64_t(distinct);
   md["grams"] = grams.load();
   md["solves"] = solves.load();
   md["factorisations"] = factorisations.load();
@@ -134,10 +176,21 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["max_kkt_violation"] = maxKkt;
   md["pixels_missing_frames"] = missing.load();
   md["light_planes"] = std::int64_t(light.planes());
+  if (!underdetermined) {
+    md["max_window_condition"] = maxCondition;
+    md["ill_conditioned_windows"] = illConditioned.load();
+  }
   if (underdetermined)
-    addWarning(ltm, detail::concat("under-determined: P = ", P, " patterns for nu = ", nu,
+    addWarning(ltm, detail::concat("under-determined: P = ", P, " patterns",
+                                   distinct < P ? detail::concat(" (", distinct, " distinct)") : std::string(),
+                                   " for nu = ", nu,
                                    " unknowns per window (eq. 7 needs P > nu); the sparse non-negative "
                                    "solution was returned. Use more patterns or a dictionary (eq. 10)."));
+  if (illConditioned.load() > 0)
+    addWarning(ltm, detail::concat("ill-conditioned: ", illConditioned.load(), " of ", grams.load(),
+                                   " window(s) have cond(L_n) above ", kIllConditioned, " (largest ", maxCondition,
+                                   "; 1e+30 = some cell never lit): eq. (7) amplifies noise there. Use a "
+                                   "dictionary (eq. 10) or better-conditioned light."));
   if (failures.load() > 0)
     addWarning(ltm, detail::concat(failures.load(), " pixel-channel solve(s) did not reach the KKT tolerance"));
   if (missing.load() > 0)

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/recovery/sparse.h"
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -91,6 +92,32 @@ void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, in
     }
 }
 
+// How many directions of the light the data resolve: the eigenvalues of the window Grams
+// L_n L_nᵀ at or above (1%)² of the largest (a 1% noise floor), median over up to 25 interior
+// windows of every plane. Controlled patterns resolve min(P, ν); natural light far fewer, its
+// frames repeating one scene (measured: 16-21 of 105 sky frames behind a window).
+int resolvedFrames(const LightSeries& light, const BandGeometry& g) {
+  const int w = g.window(), h = w / 2, W = g.light().width, H = g.light().height;
+  const int spanX = std::max(1, W - 2 * h), spanY = std::max(1, H - 2 * h);
+  const int gx = std::min(5, spanX), gy = std::min(5, spanY);
+  std::vector<int> counts;
+  Eigen::MatrixXd ln;
+  for (int plane = 0; plane < light.planes(); ++plane)
+    for (int a = 0; a < gy; ++a)
+      for (int b = 0; b < gx; ++b) {
+        const int ax = std::min(W - 1, h + int((b + 0.5) * spanX / gx));
+        const int ay = std::min(H - 1, h + int((a + 0.5) * spanY / gy));
+        gatherWindow(light, plane, g, ax, ay, w, ln);
+        const Eigen::MatrixXd gram = ln * ln.transpose();
+        const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(gram, Eigen::EigenvaluesOnly).eigenvalues();
+        const double top = ev.maxCoeff();
+        counts.push_back(top > 0 ? int((ev.array() >= 1e-4 * top).count()) : 0);
+      }
+  auto mid = counts.begin() + std::ptrdiff_t(counts.size() / 2);
+  std::nth_element(counts.begin(), mid, counts.end());
+  return *mid;
+}
+
 struct WindowData {
   std::vector<Eigen::MatrixXd> ln;  // per slot plane: w² × P
   Eigen::MatrixXd gram;             // (S w²)², blocks L_s L_tᵀ
@@ -132,9 +159,13 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   // Below that, translations only add freedom the data cannot pin down: Auto then fits the
   // centre window alone (measured: 48² slab, P = 25: 25.8 dB centre, 21.8 dB averaged over
   // the 9 translations, 19.2 dB joint).
-  const bool centreOnly = opt.shiftMode == ShiftMode::Auto && P <= supportCells;
+  // "The data" are the directions of light they resolve, not the frame count: natural light's
+  // frames repeat one scene (measured under real-HDRI skies, P = 105 but ~20 resolved: centre
+  // 34.4 dB relit line, joint 32.5, averaged 32.8).
+  const int resolved = opt.shiftMode == ShiftMode::Auto && opt.shift > 0 ? std::min(P, resolvedFrames(light, g)) : P;
+  const bool centreOnly = opt.shiftMode == ShiftMode::Auto && resolved <= supportCells;
   const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode
-                              : (P > supportCells ? ShiftMode::Joint : ShiftMode::Average);
+                              : (resolved > supportCells ? ShiftMode::Joint : ShiftMode::Average);
   const std::vector<SolveConfig> configs = makeConfigs(dict, centreOnly ? 0 : opt.shift, shiftMode);
   const int R = int(configs.size());
   const int wsw = configs.front().width, nus = wsw * wsw;
@@ -161,7 +192,9 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   double maxKkt = 0;
   std::mutex mergeMutex;
   const int passes = opt.muRule == MuRule::Auto ? 2 : 1;
-  ProgressTracker progress(N * passes, opt.progress);
+  // The pruning pass (opt.prune) reports the last 1/(passes + 1) of the progress.
+  const int stages = passes + (opt.prune ? 1 : 0);
+  ProgressTracker progress(N * stages, opt.progress);
   const int nthreads = resolveThreads(opt.threads);
 
   struct Workspace {
@@ -316,7 +349,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       }
   }
   runPass(opt.muRule != MuRule::Unbounded);
-  progress.finish();
+  if (!opt.prune) progress.finish();
   progress.throwIfCancelled("recover_sparse");
 
   // Prune negligible weights, then flatten into the coded layout.
@@ -344,6 +377,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["shift"] = std::int64_t(opt.shift);
   md["shift_mode"] = std::string(centreOnly ? "centre" : shiftMode == ShiftMode::Average ? "average" : "joint");
   md["support_cells"] = std::int64_t(supportCells);
+  md["resolved_frames"] = std::int64_t(resolved);
   const char* rule = opt.muRule == MuRule::Auto      ? "auto-first-fit-mass-capped-at-p99"
                      : opt.muRule == MuRule::Fixed   ? "fixed"
                      : opt.muRule == MuRule::PerPixel ? "per-pixel"
@@ -369,6 +403,27 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   if (missing.load() > 0)
     addWarning(ltm, detail::concat(missing.load(), " pixel-channel(s) had non-finite observations; those frames "
                                    "were skipped"));
+  if (opt.prune) {
+    // Compact codes: backward elimination and refit on the same data, within the caps the
+    // solves honoured (Auto: only the outlier rows were capped).
+    CodePruningOptions po = opt.pruning;
+    po.threads = opt.threads;
+    po.rowCaps.assign(caps.size(), kInf);
+    if (opt.muRule == MuRule::Fixed || opt.muRule == MuRule::PerPixel) po.rowCaps = caps;
+    if (opt.muRule == MuRule::Auto)
+      for (std::size_t i = 0; i < caps.size(); ++i)
+        if (resolve[i]) po.rowCaps[i] = caps[i];
+    if (opt.progress) {
+      const double start = double(stages - 1) / stages;
+      po.progress = [&](double f) { return opt.progress(start + f / stages); };
+    }
+    pruneCodes(ltm, Y, L, po);
+    md["prune"] = std::int64_t(1);
+    progress.finish();
+    progress.throwIfCancelled("recover_sparse");
+  } else {
+    md["prune"] = std::int64_t(0);
+  }
   return ltm;
 }
 

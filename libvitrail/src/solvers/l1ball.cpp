@@ -8,6 +8,7 @@
 
 #include "vitrail/model/error.h"
 #include "vitrail/solvers/dense.h"
+#include "vitrail/solvers/cholesky_update.h"
 #include "vitrail/solvers/detail/l1ball_kernels.h"
 
 namespace vitrail {
@@ -316,7 +317,7 @@ bool L1BallSolver::appendFree(int k) {
   const int c = groupOf(k);
   const double extra = capActive_[c] ? rho_ : 0.0;
   for (int i = 0; i < n_; ++i) h_[i] = col[idx_[i]] + (groupOf(idx_[i]) == c ? extra : 0.0);
-  if (!detail::cholAppendRow(chol_.data(), n_, cap_, h_.data(), col[k] + extra, kDependent)) return false;
+  if (!dense::choleskyAppend(chol_.data(), n_, cap_, h_.data(), col[k] + extra, kDependent)) return false;
   idx_[n_] = k;
   pos_[k] = n_;
   ++n_;
@@ -324,7 +325,7 @@ bool L1BallSolver::appendFree(int k) {
 }
 
 void L1BallSolver::removeFree(int p) {
-  detail::cholDeleteVariable(chol_.data(), n_, cap_, p);
+  dense::choleskyRemove(chol_.data(), n_, cap_, p);
   pos_[idx_[p]] = -1;
   for (int i = p; i < n_ - 1; ++i) {
     idx_[i] = idx_[i + 1];
@@ -392,13 +393,13 @@ bool L1BallSolver::newtonStep(const Eigen::Ref<const Eigen::VectorXd>& x) {
     const int c = groupOf(idx_[i]);
     d_[i] = capActive_[c] ? -gF_[i] - dsums_[c] + rho_ * (mu_[c] - sums_[c]) : -gF_[i];
   }
-  detail::cholSolve(L, n, cap_, d_.data());
+  dense::choleskySolve(L, n, cap_, d_.data());
   thetaStep_ = dsums_;
   if (m > 0) {
     for (int a = 0; a < m; ++a) {
       double* za = z_.data() + std::size_t(a) * cap_;
       for (int i = 0; i < n; ++i) za[i] = groupOf(idx_[i]) == activeCaps_[a] ? 1.0 : 0.0;
-      detail::cholSolve(L, n, cap_, za);
+      dense::choleskySolve(L, n, cap_, za);
     }
     for (int a = 0; a < m; ++a) {
       const int ca = activeCaps_[a];
@@ -670,7 +671,7 @@ int L1BallSolver::degenerateDrop(int g, Eigen::Ref<Eigen::VectorXd> x) {
   capActive_[g] = 1;
   if (!refactor()) return -1;
   for (int i = 0; i < n_; ++i) h_[i] = groupOf(idx_[i]) == g ? 1.0 : 0.0;
-  detail::cholSolve(chol_.data(), n_, cap_, h_.data());
+  dense::choleskySolve(chol_.data(), n_, cap_, h_.data());
   double slope = 0;
   for (int i = 0; i < n_; ++i) h_[i] = -h_[i], slope += gF_[i] * h_[i];
   if (!(slope < 0)) return -1;
@@ -719,7 +720,7 @@ int L1BallSolver::exchange(int k, Eigen::Ref<Eigen::VectorXd> x) {
   // Returns 1 after the exchange, 0 when no move is possible (x unchanged), 2 when x moved but
   // k could not join after all, −1 when a refactorisation failed.
   if (n_ == 0) return 0;
-  detail::cholSolveBackward(chol_.data(), n_, cap_, h_.data());  // h_ = L⁻¹h_k from appendFree
+  dense::choleskySolveBackward(chol_.data(), n_, cap_, h_.data());  // h_ = L⁻¹h_k from appendFree
   const double* c = h_.data();
   const int gk = groupOf(k);
   sums_.setZero();

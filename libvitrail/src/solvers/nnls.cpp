@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "vitrail/model/error.h"
 #include "vitrail/solvers/dense.h"
@@ -22,6 +23,9 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
   free_.assign(n, 0);
   newFree_.assign(n, 0);
   excluded_.assign(n, 0);
+  best_.resize(n);
+  res_.resize(n);
+  acc_.assign(n, 0.0L);
   maxDiag_ = 0;
   for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
   ridgeAbs_ = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
@@ -53,14 +57,43 @@ bool NnlsSolver::solveFree(const Eigen::Ref<const Eigen::VectorXd>& b) {
       if (!free_[chol_.index(p)]) inSet_[chol_.index(p)] = 0, chol_.remove(p);
   }
   for (int i = 0; i < n; ++i)
-    if (free_[i] && !inSet_[i] && !chol_.add(i)) return false;
+    if (free_[i] && !inSet_[i] && !chol_.add(i, pivotTol_)) {
+      breakdown_ = true;
+      return false;
+    }
   ++iterations_;
   const int k = chol_.size();
   for (int p = 0; p < k; ++p) rhs_[p] = b[chol_.index(p)];
   chol_.solve(rhs_.data());
+  if (refine_) refineFree(b);
   z_.setZero();
   for (int p = 0; p < k; ++p) z_[chol_.index(p)] = rhs_[p];
   return true;
+}
+
+void NnlsSolver::refineFree(const Eigen::Ref<const Eigen::VectorXd>& b) {
+  // Iterative refinement of z_F against G_FF itself (not the ridged factor): the residual is
+  // accumulated in extended precision, the correction solved with the factor. On a nearly
+  // singular free block this removes the ridge's bias and the factor's rounding from the
+  // gradient on F, which is what the KKT test measures.
+  const int n = size(), k = chol_.size();
+  const double target = 0.01 * tol_ * std::max(b.lpNorm<Eigen::Infinity>(), 1e-300);
+  for (int step = 0; step < kRefineSteps; ++step) {
+    for (int p = 0; p < k; ++p) acc_[p] = b[chol_.index(p)];
+    for (int q = 0; q < k; ++q) {
+      const double* col = gram_.data() + std::size_t(chol_.index(q)) * n;
+      const long double zq = rhs_[q];
+      for (int p = 0; p < k; ++p) acc_[p] -= (long double)col[chol_.index(p)] * zq;
+    }
+    double worst = 0;
+    for (int p = 0; p < k; ++p) {
+      res_[p] = double(acc_[p]);
+      worst = std::max(worst, std::abs(res_[p]));
+    }
+    if (!(worst > target)) return;
+    chol_.solve(res_.data());
+    for (int p = 0; p < k; ++p) rhs_[p] += res_[p];
+  }
 }
 
 bool NnlsSolver::unconstrained(const Eigen::Ref<const Eigen::VectorXd>& b) {
@@ -147,7 +180,7 @@ SolverInfo NnlsSolver::lawsonHanson(const Eigen::Ref<const Eigen::VectorXd>& b, 
       double best = gtol;
       for (int i = 0; i < n; ++i)
         if (!free_[i] && !excluded_[i] && -grad_[i] > best) best = -grad_[i], t = i;
-      if (t < 0) return SolverInfo::Success;
+      if (t < 0) return SolverInfo::Success;  // terminated: solve() still checks the KKT conditions
       free_[t] = 1;
     }
     settleOnly = false;
@@ -192,6 +225,16 @@ SolverInfo NnlsSolver::lawsonHanson(const Eigen::Ref<const Eigen::VectorXd>& b, 
   return SolverInfo::NoConvergence;
 }
 
+bool NnlsSolver::accept(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x) {
+  const double kkt = kktError(b, x);
+  if (kkt <= tol_) {
+    kkt_ = kkt;
+    return true;
+  }
+  if (!(kkt >= kkt_)) kkt_ = kkt, best_ = x;  // kkt_ starts at +inf: keep the best point seen
+  return false;
+}
+
 SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x,
                              bool warmStart) {
   const int n = size();
@@ -199,6 +242,9 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
           ", b=", b.size(), ", x=", x.size(), ")");
   iterations_ = 0;
   fallback_ = false;
+  polished_ = false;
+  breakdown_ = false;
+  refine_ = false;
   kkt_ = 0;
   if (!b.allFinite() || !gram_.allFinite()) {
     x.setZero();
@@ -206,8 +252,15 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
   }
   if (n == 0) return info_ = SolverInfo::Success;
   if (!warmStart || !x.allFinite()) x.setZero();
+  kkt_ = std::numeric_limits<double>::infinity();
   chol_.reset(gram_.data(), n, n, ridgeAbs_);
+  bool pdSettled = false;
   if (primalDual_) {
+    // The sweep admits nearly dependent columns (the ridge keeps their pivots positive): with
+    // P > nu a nearly singular free block is an ill-conditioned window, not a rank deficiency,
+    // and dropping its columns would leave their KKT conditions unmet. Well-conditioned
+    // blocks never come near this threshold, so their path is unchanged.
+    pivotTol_ = kPrecisePivot;
     bool started = true;
     if (warmStart) {
       for (int i = 0; i < n; ++i) free_[i] = x[i] > 0;
@@ -217,22 +270,48 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
       started = unconstrained(b);
       for (int i = 0; i < n; ++i) free_[i] = z_[i] > 0;
     }
-    if (started && primalDual(b, x)) {
-      kkt_ = kktError(b, x);
-      if (kkt_ <= 1e3 * tol_ + 1e-12) return info_ = SolverInfo::Success;
-    }
-    // Fallback: Lawson–Hanson from the origin (always feasible, always terminates).
+    pdSettled = started && primalDual(b, x);
+    if (pdSettled && accept(b, x)) return info_ = SolverInfo::Success;
     fallback_ = true;
-    x.setZero();
-    chol_.reset(gram_.data(), n, n, ridgeAbs_);
-  } else {
-    // Rank-deficient G: Lawson–Hanson from the origin keeps the free columns independent,
-    // so the answer is a basic solution (at most rank(G) non-zeros); a warm start could not.
-    x.setZero();
   }
-  info_ = lawsonHanson(b, x);
-  kkt_ = kktError(b, x);
-  return info_;
+  SolverInfo lh = SolverInfo::Success;
+  if (!pdSettled) {
+    // Lawson–Hanson from the origin (always feasible, always terminates). It keeps the free
+    // columns independent, so for rank-deficient G (sweep off) the answer is a basic solution
+    // (at most rank(G) non-zeros); a warm start could not promise that.
+    x.setZero();
+    pivotTol_ = dense::ActiveCholesky::kDependent;
+    chol_.reset(gram_.data(), n, n, ridgeAbs_);
+    lh = lawsonHanson(b, x);
+    if (accept(b, x)) return info_ = SolverInfo::Success;
+  }
+  if (lh != SolverInfo::NoConvergence) {
+    // Polish: the point is feasible but its KKT error is above tolerance (an ill-conditioned
+    // free block, or a column Lawson–Hanson had to exclude). Admit nearly dependent columns
+    // and refine every free-set solve, then sweep again from the best point (plus the bound
+    // variables that want to enter), and settle with Lawson–Hanson from there if need be.
+    polished_ = true;
+    refine_ = true;
+    pivotTol_ = kPrecisePivot;
+    x = best_;
+    const double gtol = tol_ * std::max(b.lpNorm<Eigen::Infinity>(), 1e-300);
+    if (primalDual_) {
+      xw_ = x;
+      gradient(b, xw_);
+      for (int i = 0; i < n; ++i) free_[i] = x[i] > 0 || grad_[i] < -gtol;
+      chol_.reset(gram_.data(), n, n, ridgeAbs_);
+      if (primalDual(b, x) && accept(b, x)) return info_ = SolverInfo::Success;
+      x = best_;
+    }
+    chol_.reset(gram_.data(), n, n, ridgeAbs_);
+    lh = lawsonHanson(b, x);
+    if (accept(b, x)) return info_ = SolverInfo::Success;
+  }
+  // Not optimal to tolerance in double precision: hand back the best feasible point seen and
+  // say so; kktViolation() reports what was achieved.
+  x = best_;
+  return info_ = lh == SolverInfo::NoConvergence || !breakdown_ ? SolverInfo::NoConvergence
+                                                                : SolverInfo::NumericalIssue;
 }
 
 }  // namespace vitrail

@@ -44,6 +44,8 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -114,6 +116,37 @@ struct LtmFileInfo {
 /// \throw InvalidArgument if the LTM is empty, too large for one file, or a metadata key is
 ///        not a valid attribute name; IoError if the file cannot be written.
 void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& options = {});
+
+/// What an LTM file's headers say, known before its rows: everything `saveLtmStreamed` needs
+/// to write them first.
+struct LtmStreamHeader {
+  LtmKind kind = LtmKind::Banded;
+  BandGeometry geometry;  ///< of the whole LTM (for coded LTMs: window w_d + 2δ)
+  int channels = 0;
+  Coupling coupling = Coupling::PerChannel;
+  std::shared_ptr<const AtomSet> atoms;  ///< coded: the dictionary every strip refers to
+  std::uint64_t terms = 0;               ///< coded: the number of code terms of the whole LTM
+  Metadata metadata;                     ///< stored as `vitrail:meta:*`
+};
+
+/// The header `saveLtm` writes for `ltm`.
+LtmStreamHeader streamHeaderOf(const Ltm& ltm);
+
+/// Camera rows [y0, y1) of an LTM over the whole camera width, as an LTM of W_c × (y1 − y0)
+/// pixels whose pixel (x, y − y0) has the window of the header geometry's (x, y) — e.g. built on
+/// `cropGeometry(header.geometry, 0, y0, W_c, y1 − y0)`. Its metadata is ignored.
+using LtmStripSource = std::function<Ltm(int y0, int y1)>;
+
+/// Writes an LTM file strip by strip, so that no more than one strip of file tiles (the
+/// `codes` part's tile height, or the band mosaic's tile height / w camera rows) is held at a
+/// time: the out-of-core path of recovery/tiled.h. The strips are requested in increasing,
+/// contiguous order and checked against `header` (kind, channels, coupling, sizes, windows,
+/// atoms; the term total at the end). The file is exactly what `saveLtm` writes for the
+/// assembled LTM with the header's metadata, and is written the same atomic way.
+/// 	hrow InvalidArgument if the header or a strip is inconsistent (no file is left behind);
+///        whatever the source throws, unchanged; IoError if the file cannot be written.
+void saveLtmStreamed(const LtmStreamHeader& header, const LtmStripSource& strips, const std::string& path,
+                     const LtmFileOptions& options = {});
 
 /// Reads a whole LTM file. The result is banded or coded as saved, with its metadata.
 /// \throw IoError, FormatError (see file comment).

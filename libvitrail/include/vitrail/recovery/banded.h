@@ -11,11 +11,17 @@
 /// channels, which are detected).
 ///
 /// Outcomes are reported in the LTM's metadata (keys below), never by NaN:
-///  - `underdetermined` (0/1): P ≤ ν, so (7) has many minimisers; the returned one is the
+///  - `underdetermined` (0/1): P ≤ ν, P counting distinct light frames (`distinct_frames`: a
+///    repeated frame adds nothing), so (7) has many minimisers; the returned one is the
 ///    sparse non-negative solution Lawson–Hanson reaches from zero. A warning says so.
 ///  - `solver_failures`: pixel-channels whose solve did not reach the KKT tolerance (still
 ///    feasible and finite); `max_kkt_violation`; `fallbacks`; `grams` (distinct Grams formed)
 ///    and `solves`.
+///  - `ill_conditioned_windows`, `max_window_condition` (when P > ν): windows whose
+///    \f$ \kappa(L_n) \f$ exceeds 1e3 — estimated from below, by the ratio of the largest to the
+///    smallest diagonal entry of the Cholesky factor of \f$ L_n L_n^\top \f$ — where (7) is solved exactly but
+///    0.1% noise may reach the size of the signal (natural light, Fig. 17a); 1e30 stands for
+///    singular (a cell never lit). A warning says so.
 ///  - `pixels_missing_frames`: pixel-channels whose observation had non-finite values in some
 ///    frames; those frames were left out of that pixel's fit.
 #pragma once
@@ -45,9 +51,14 @@ struct BandedRecoveryOptions {
 Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& geometry,
                   const BandedRecoveryOptions& options = {});
 
-/// Checks that `Y` and `L` fit `geometry` and each other; shared by every recovery method.
+/// Checks that `Y` and `L` fit `geometry` and each other, and that some light reached the glass
+/// (an all-zero illumination stack determines nothing); shared by every recovery method.
 /// \throw InvalidArgument with a message that starts with `who`.
 void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const char* who);
+
+/// Number of distinct illumination frames (bit-identical frames counted once): a repeated frame
+/// adds no information, so under-determination is judged on this count, not on P.
+int distinctFrames(ConstStackView L);
 
 /// Library warnings attached to an LTM's metadata under `warning` (one per line).
 void addWarning(Ltm& ltm, const std::string& text);

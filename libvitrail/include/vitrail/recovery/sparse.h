@@ -18,6 +18,10 @@
 ///    that it fits the centre window alone, because there the translations only add freedom
 ///    the data cannot pin down (P = 25: 25.8 dB centre vs 21.8 averaged). The Appendix's
 ///    average stays available as `ShiftMode::Average`;
+///    "P" there is the number of directions of light the data resolve (eigenvalues of the window
+///    Grams above a 1% noise floor, metadata `resolved_frames`): min(P, ν) for controlled
+///    patterns, far fewer under natural light (~20 of 105 sky frames), where Auto therefore fits
+///    the centre window (measured: relit line 34.4 dB centre, 32.5 joint, 32.8 averaged);
 ///  - eq. (12), `coupled`: under spectrally uniform natural light each output channel reads
 ///    all three light channels, \f$ \tau_n = [\alpha_{n1} D\ \alpha_{n2} D\ \alpha_{n3} D] \f$ over
 ///    the stacked window \f$ L_n^{rgb} \f$, each block ≥ 0 with its own l1 cap.
@@ -33,6 +37,9 @@
 /// leaves them alone. `MuRule::Fixed` uses `mu` everywhere, `MuRule::PerPixel` a caller's map
 /// (e.g. from a floodlit frame), `MuRule::Unbounded` stops after the first pass.
 ///
+/// **Compact codes** (`prune`, default on): the solves' rows are then pruned and refit on the
+/// same data (recovery/code_pruning.h), the `pruned_*` metadata recording it.
+///
 /// Outcomes go to the LTM's metadata (never NaN): `solver_failures`, `max_kkt_violation`,
 /// `mean_terms`, `mu_rule`, `shift`, `pixels_missing_frames`, plus warnings.
 #pragma once
@@ -43,6 +50,7 @@
 #include "vitrail/model/image.h"
 #include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
+#include "vitrail/recovery/code_pruning.h"
 
 namespace vitrail {
 
@@ -56,7 +64,7 @@ enum class MuRule {
 
 /// How eq. (11) combines translated windows.
 enum class ShiftMode {
-  Auto,     ///< Joint when P > v² (the material's support cells), else the centre window only
+  Auto,     ///< Joint when the resolved frames exceed v² (the support cells), else the centre window only
   Average,  ///< the paper's Appendix: one solve per translation, rows averaged
   Joint,    ///< one solve over every atom at every translation (the enlarged window)
 };
@@ -73,6 +81,13 @@ struct SparseRecoveryOptions {
   double tolerance = 1e-8;    ///< relative KKT tolerance of each solve
   double dropBelow = 1e-6;    ///< code weights below this fraction of the row's largest are dropped
   bool warmStart = true;      ///< start from the neighbouring pixel's code
+  /// Compact codes (recovery/code_pruning.h): after the solves, every row is pruned by backward
+  /// elimination against the same data and its kept terms refit, within the row's l1 caps
+  /// (those of Fixed / PerPixel, and the outlier caps of Auto). Measured on simulated slabs
+  /// (P = 105, 1% noise): about half the terms and no loss of relit PSNR (the full cone fit
+  /// spends its extra atoms on noise). `pruning.rowCaps`, `threads` and `progress` are set here.
+  bool prune = true;
+  CodePruningOptions pruning;
   Progress progress;
 };
 

@@ -6,7 +6,9 @@
 /// C_l equal to the LTM's channel count, or C_l = 1 (grey light, the same in every channel).
 /// The output is `(H_c, W_c, C)`. `threads` = 0 uses every core. Each function comes in two
 /// forms, as in OpenImageIO: one writes into `out` (which must have the right size), one
-/// returns a new image.
+/// returns a new image. To relight one LTM many times, convert it once with
+/// `PreparedRelighter` (relight/prepared.h): decoded float32/float16 bands, per-atom light planes
+/// or a low-rank basis, chosen by a cost model.
 #pragma once
 
 #include "vitrail/model/image.h"

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 /// \file
-/// \brief Small dense kernels the per-pixel solvers share: Cholesky on a caller's buffer.
+/// \brief Small dense kernels the per-pixel solvers share: Cholesky on a caller's buffer, and
+/// `ActiveCholesky`, a factor kept up to date as an active set changes (updates in cholesky_update.h).
 ///
 /// Eigen's decompositions own their storage; these work in place on a column-major block of
 /// a preallocated workspace, so that per-pixel solves allocate nothing.
@@ -9,6 +10,8 @@
 #include <cmath>
 #include <cstddef>
 #include <vector>
+
+#include "vitrail/solvers/cholesky_update.h"
 
 namespace vitrail::dense {
 
@@ -33,21 +36,9 @@ inline bool choleskyInPlace(double* A, int k, int lda) {
   return true;
 }
 
-/// Solves \f$ L L^\top z = r \f$ in place (r becomes z), L from `choleskyInPlace`.
-inline void choleskySolveInPlace(const double* L, int k, int lda, double* r) {
-  for (int j = 0; j < k; ++j) {
-    const double* cj = L + std::size_t(j) * lda;
-    const double zj = r[j] / cj[j];
-    r[j] = zj;
-    for (int i = j + 1; i < k; ++i) r[i] -= cj[i] * zj;
-  }
-  for (int j = k - 1; j >= 0; --j) {
-    const double* cj = L + std::size_t(j) * lda;
-    double acc = r[j];
-    for (int i = j + 1; i < k; ++i) acc -= cj[i] * r[i];
-    r[j] = acc / cj[j];
-  }
-}
+/// Solves \f$ L L^\top z = r \f$ in place (r becomes z), L from `choleskyInPlace`
+/// (`choleskySolve` of cholesky_update.h under the name this header has always had).
+inline void choleskySolveInPlace(const double* L, int k, int lda, double* r) { choleskySolve(L, k, lda, r); }
 
 }  // namespace vitrail::dense
 
@@ -56,8 +47,8 @@ namespace vitrail::dense {
 /// \brief Cholesky factor of a principal submatrix \f$ G_{FF} + \rho I \f$ kept up to date as
 /// indices enter and leave F — the workhorse of active-set solvers.
 ///
-/// Adding an index costs O(k²) (one forward substitution), removing one O(k²) (a rank-one
-/// update of the trailing block), against O(k³) for refactorising. Storage is preallocated by
+/// Adding an index costs O(k²) (one forward substitution), removing one O(k²) (Givens
+/// rotations, cholesky_update.h), against O(k³) for refactorising. Storage is preallocated by
 /// `reset` (k ≤ n); no member function allocates afterwards.
 class ActiveCholesky {
  public:
@@ -77,63 +68,30 @@ class ActiveCholesky {
   int index(int p) const { return idx_[p]; }
   const int* indices() const { return idx_.data(); }
 
+  /// Pivot threshold of `add` by default: a dependent column leaves a pivot of order
+  /// ridge·(1 + |l|²), far below this (the ridge is ~1e-13 of the diagonal), so the set's
+  /// columns stay independent.
+  static constexpr double kDependent = 1e-10;
+
   /// Appends index t. Returns false (and leaves the set unchanged) if the new pivot is not
-  /// positive, i.e. G's column t is numerically dependent on the current ones.
-  bool add(int t) {
+  /// above relTol × (G_tt + ridge), i.e. G's column t is numerically dependent on the current
+  /// ones. A smaller relTol (down to a few ε) admits nearly dependent columns, whose pivot the
+  /// ridge keeps positive: the factor then solves the ridged system, which iterative
+  /// refinement against G itself can correct.
+  bool add(int t, double relTol = kDependent) {
     double* row = tmp_.data();
     const double* gt = g_ + std::size_t(t) * ldg_;
     for (int p = 0; p < k_; ++p) row[p] = gt[idx_[p]];
-    // Forward substitution L l = g_F,t, column-oriented (contiguous in L's columns).
-    for (int j = 0; j < k_; ++j) {
-      const double* cj = col(j);
-      const double lj = row[j] / cj[j];
-      row[j] = lj;
-      for (int i = j + 1; i < k_; ++i) row[i] -= cj[i] * lj;
-    }
-    double d = gt[t] + ridge_;
-    for (int p = 0; p < k_; ++p) d -= row[p] * row[p];
-    // A dependent column leaves a pivot of order ridge·(1 + |l|²), far below this threshold
-    // (the ridge is ~1e-13 of the diagonal): keep the set's columns independent.
-    const double scale = gt[t] + ridge_;
-    if (!(d > 1e-10 * scale) || !std::isfinite(d)) return false;
-    for (int p = 0; p < k_; ++p) col(p)[k_] = row[p];
-    col(k_)[k_] = std::sqrt(d);
+    if (!choleskyAppend(l_.data(), k_, n_, row, gt[t] + ridge_, relTol)) return false;
     idx_[k_++] = t;
     return true;
   }
 
   /// Removes the index at position p (later positions move down by one).
   void remove(int p) {
-    // Save the column being deleted below the diagonal: it feeds the rank-one update.
-    double* v = tmp_.data();
-    const int m = k_ - p - 1;
-    for (int i = 0; i < m; ++i) v[i] = col(p)[p + 1 + i];
-    // Delete row p from columns 0..p-1 (shift rows up) ...
-    for (int j = 0; j < p; ++j) {
-      double* cj = col(j);
-      for (int i = p; i < k_ - 1; ++i) cj[i] = cj[i + 1];
-    }
-    // ... and column p from the trailing block (shift columns left and rows up).
-    for (int j = p; j < k_ - 1; ++j) {
-      double* dst = col(j);
-      const double* src = col(j + 1);
-      for (int i = j; i < k_ - 1; ++i) dst[i] = src[i + 1];
-    }
+    choleskyRemove(l_.data(), k_, n_, p);
     for (int q = p; q < k_ - 1; ++q) idx_[q] = idx_[q + 1];
     --k_;
-    // Trailing block L22 becomes chol(L22 L22ᵀ + v vᵀ): a rank-one update.
-    for (int j = 0; j < m; ++j) {
-      double* cj = col(p + j);
-      const double ljj = cj[p + j];
-      const double r = std::sqrt(ljj * ljj + v[j] * v[j]);  // no overflow risk at these scales; hypot is slow
-      const double c = r / ljj, s = v[j] / ljj;
-      cj[p + j] = r;
-      for (int i = j + 1; i < m; ++i) {
-        const double lij = (cj[p + i] + s * v[i]) / c;
-        v[i] = c * v[i] - s * lij;
-        cj[p + i] = lij;
-      }
-    }
   }
 
   /// Position of index t in the set, or -1.
@@ -144,11 +102,10 @@ class ActiveCholesky {
   }
 
   /// Solves (G_FF + ρI) z = r in place, r and z in set order (length k).
-  void solve(double* r) const { choleskySolveInPlace(l_.data(), k_, n_, r); }
+  void solve(double* r) const { choleskySolve(l_.data(), k_, n_, r); }
+  double ridge() const { return ridge_; }
 
  private:
-  double* col(int j) { return l_.data() + std::size_t(j) * n_; }
-  const double* col(int j) const { return l_.data() + std::size_t(j) * n_; }
   const double* g_ = nullptr;
   int n_ = 0, ldg_ = 0, k_ = 0;
   double ridge_ = 0;

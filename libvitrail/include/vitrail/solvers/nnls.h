@@ -11,9 +11,22 @@
 /// Method: a primal–dual active-set iteration (Hintermüller, Ito & Kunisch 2002), warm-started
 /// from a guessed free set, which usually settles in two or three factorisations of the free
 /// block; if it cycles or a factorisation breaks down it hands over to Lawson–Hanson, which
-/// always terminates. The answer satisfies the KKT conditions
-/// \f$ x \ge 0,\ g = Gx - b \ge -\epsilon,\ |g_i| \le \epsilon \text{ where } x_i > 0 \f$ with
-/// \f$ \epsilon = \text{tol} \cdot \max(\|b\|_\infty, \max_i G_{ii} \|x\|_\infty) \f$.
+/// always terminates. Every answer is then checked against the KKT conditions (below); one
+/// that misses them — typically an ill-conditioned window, cond(L_n) 1e6–1e10 under natural
+/// light, whose free block is nearly singular — is polished: nearly dependent columns are
+/// admitted (the ridge keeps their pivots positive), every free-set solve gets iterative
+/// refinement against G itself (residuals in extended precision), and the sweep and then
+/// Lawson–Hanson run again from the best point. Well-conditioned problems never take that path.
+///
+/// Convergence measure (`kktViolation()`), with \f$ g = Gx - b \f$ and
+/// \f$ s = \max(\|b\|_\infty,\ \max_i G_{ii}\, \|x\|_\infty) \f$ (both terms of g's size: for
+/// PSD G, \f$ |(Gx)_i| \le \max_i G_{ii} \|x\|_1 \f$):
+/// \f[ \text{kkt}(x) = \frac1s \max\Big( \max_{x_i > 0} |g_i|,\ \max_{x_i = 0} \max(0, -g_i) \Big), \f]
+/// x ≥ 0 always holding exactly. `solve()` returns Success if and only if kkt(x) ≤ tol. Otherwise
+/// x is the feasible point of smallest kkt seen, kktViolation() says how far it is, and the
+/// status is NoConvergence (iteration limit, or no breakdown to blame) or NumericalIssue (a
+/// free block could not be factorised even with the ridge). A tolerance below what the
+/// gradient's own rounding allows (a few n ε) cannot be met and is reported as such.
 /// Workspace is allocated in `compute()`; `solve()` allocates nothing.
 #pragma once
 
@@ -40,7 +53,7 @@ class NnlsSolver {
   SolverInfo solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x,
                    bool warmStart = false);
 
-  /// Relative KKT tolerance (default 1e-10).
+  /// Relative KKT tolerance of Success (default 1e-10; the measure is kkt(x) above).
   NnlsSolver& setTolerance(double tol) { tol_ = tol; return *this; }
   /// Lawson–Hanson outer iteration limit (default 0 = 3 n).
   NnlsSolver& setMaxIterations(int iters) { maxIterations_ = iters; return *this; }
@@ -55,9 +68,12 @@ class NnlsSolver {
   SolverInfo info() const { return info_; }
   /// Free-set solves done by the last solve (sweeps plus Lawson–Hanson steps).
   int iterations() const { return iterations_; }
-  /// Whether the last solve needed the Lawson–Hanson fallback.
+  /// Whether the last solve needed the Lawson–Hanson fallback (or the sweep's answer missed
+  /// the tolerance).
   bool usedFallback() const { return fallback_; }
-  /// Largest KKT violation of the last solve, relative to the problem's scale.
+  /// Whether the last solve needed the polishing stage (refined solves, see above).
+  bool polished() const { return polished_; }
+  /// kkt(x) of the last solve's answer (see above): ≤ tolerance exactly when it returned Success.
   double kktViolation() const { return kkt_; }
   int size() const { return int(gram_.rows()); }
   const Eigen::MatrixXd& gram() const { return gram_; }
@@ -72,6 +88,14 @@ class NnlsSolver {
   bool primalDual(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x);
   SolverInfo lawsonHanson(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x);
   double kktError(const Eigen::Ref<const Eigen::VectorXd>& b, const Eigen::Ref<const Eigen::VectorXd>& x);
+  void refineFree(const Eigen::Ref<const Eigen::VectorXd>& b);  // iterative refinement of rhs_ (set order)
+  // kkt(x) ≤ tol? Otherwise remembers x in best_ if it is the best point so far (kkt_).
+  bool accept(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::Ref<Eigen::VectorXd> x);
+
+  // Pivot threshold (relative) of the free-block factor when nearly dependent columns are
+  // admitted: below the ridge's 1e-13, above the pivot's own rounding (~n ε for n ≤ 100s).
+  static constexpr double kPrecisePivot = 1e-14;
+  static constexpr int kRefineSteps = 3;
 
   Eigen::MatrixXd gram_;
   dense::ActiveCholesky chol_;  // factor of the free block, updated as the free set changes
@@ -79,7 +103,8 @@ class NnlsSolver {
   Eigen::MatrixXd full_;  // Cholesky factor of the whole G, made on the first cold solve
   enum class FullFactor { NotYet, Ready, Singular } fullFactor_ = FullFactor::NotYet;
   double ridgeAbs_ = 0;
-  Eigen::VectorXd z_, grad_, xw_, rhs_;
+  Eigen::VectorXd z_, grad_, xw_, rhs_, best_, res_;
+  std::vector<long double> acc_;  // refinement residual, accumulated in extended precision
   std::vector<char> free_, newFree_, excluded_;
   double maxDiag_ = 0;
   double tol_ = 1e-10, ridge_ = 1e-13;
@@ -87,7 +112,9 @@ class NnlsSolver {
   bool primalDual_ = true;
   SolverInfo info_ = SolverInfo::Success;
   int iterations_ = 0;
-  bool fallback_ = false;
+  bool fallback_ = false, polished_ = false;
+  bool refine_ = false, breakdown_ = false;
+  double pivotTol_ = dense::ActiveCholesky::kDependent;
   double kkt_ = 0;
 };
 

@@ -1,0 +1,93 @@
+// SPDX-License-Identifier: Apache-2.0
+/// \file
+/// \brief Compact coded LTMs: backward elimination of code terms against the acquisition data,
+/// with a non-negative least-squares refit (debiasing) of the kept support.
+///
+/// The l1-ball / cone fits of eqs. (10)–(12) under noise keep many small atoms (20–27 terms a
+/// row), most of them fitting noise; a coded file is ≤ 1/8 of the float32 band only at a
+/// handful of terms a row. Dropping small weights alone loses badly (measured, 32² slab, K = 256:
+/// keeping the mass's top 95% costs 12 dB of relit PSNR), because the dropped atoms' mass is
+/// not given back to the kept ones. Here every row (pixel n, output channel c, all its light
+/// slots together) is re-solved on its own data:
+///
+///  1. the row's terms t (atom k_t at shift (dx_t, dy_t), slot s_t) give the design rows
+///     \f$ b_t = \mathrm{shift}(D_{k_t})\, L^{s_t}_n \f$ (1 × P) over the LTM's window, so
+///     \f$ Q = B B^\top \f$, \f$ q = B y \f$ and RSS(α) = yᵀy − 2qᵀα + αᵀQα, with y = Y[:, n, c];
+///  2. the full support is refit (non-negative least squares, within the row's l1 caps when it
+///     has any), giving RSS₀ and the noise estimate \f$ \hat\sigma^2 = \mathrm{RSS}_0 / (P - s) \f$;
+///  3. backward elimination: the term with the smallest removal cost \f$ \alpha_j^2 /
+///     (Q_{FF}^{-1})_{jj} \f$ (the exact RSS increase of an unconstrained refit) is dropped and the
+///     rest refit; this repeats while the RSS increase of each removal is at most
+///     `significance` × σ̂² — a backward stepwise F-test (2 ≈ AIC, ln P ≈ BIC) — and while the
+///     total increase stays within `maxRssIncrease` × RSS₀ and each slot's mass (what smooth
+///     light sees) stays within `massTolerance` standard errors of the full fit's. `maxTerms`
+///     forces removals past that.
+///
+/// The kept weights are the refit's, so the pruned row explains the data as well as the test
+/// allows, and stays non-negative and inside its caps. Weights may finally be rounded to
+/// `weightBits` mantissa bits (relative error ≤ 2^-(bits+1)): the file stores them losslessly
+/// as FLOAT, and zeroed low mantissa bytes compress under ZIP (docs/ltm_file_format.md).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "vitrail/model/image.h"
+#include "vitrail/model/ltm.h"
+#include "vitrail/model/parallel.h"
+
+namespace vitrail {
+
+struct CodePruningOptions {
+  /// Largest RSS increase of one removal, in units of the row's noise variance σ̂²
+  /// (0: only terms the refit itself sets to zero are dropped). Measured (simulated slabs,
+  /// P = 105, 1% noise, K = 256, δ = 0 and 1): 2 halves the terms, 8 leaves 40% of them, and
+  /// relit PSNR under natural light *rises* (+2.6 to +5 dB: the dropped atoms fitted noise)
+  /// while the SNR of T moves by −0.5 to +0.6 dB; 16 starts to cost SNR (−1.3 dB).
+  double significance = 8.0;
+  /// Largest total RSS increase of a row, as a fraction of its full-support RSS.
+  double maxRssIncrease = 1.0;
+  /// Largest change of a slot's mass (its response to uniform light: Σ weight × on-plane atom
+  /// mass) in units of that mass's standard error in the full fit, σ̂ (hᵀ Q_FF⁻¹ h)^½. Smooth
+  /// natural light sees mostly the mass, which Gaussian patterns' RSS weighs little: without
+  /// this bound, pruning a homogeneous slab cost 3 dB of relit PSNR while the SNR of T rose.
+  double massTolerance = 0.5;
+  /// Hard limit on terms per row and channel (all slots together); 0 = none.
+  int maxTerms = 0;
+  /// Mantissa bits kept per weight (round to nearest); 23 keeps float32 weights as they are.
+  /// 7 (relative error ≤ 2⁻⁸, far below the 1–3% error of a recovered T) makes the file about
+  /// a third smaller (weights cost ~1.3 instead of ~3.8 bytes a term) for ≤ 0.05 dB.
+  int weightBits = 7;
+  /// Per row r (as `Ltm::rowIndex`) the l1 cap of its refit (+∞ = none); empty: no caps.
+  std::vector<double> rowCaps;
+  int threads = 0;
+  Progress progress;
+};
+
+/// What a pruning did (also written to the LTM's metadata as `pruned_*`).
+struct CodePruningReport {
+  std::int64_t termsBefore = 0;
+  std::int64_t termsAfter = 0;
+  double meanTermsBefore = 0;  ///< per row (pixel, channel, slot)
+  double meanTermsAfter = 0;
+  /// Mean over rows with data of (RSS after − RSS before) / RSS before, the data-fit cost.
+  double meanRssIncrease = 0;
+  std::int64_t pixelsMissingFrames = 0;
+};
+
+/// Prunes and refits the codes of a coded LTM against the observations `Y` `(P, H_c, W_c, C)`
+/// and illuminations `L` `(P, H_l, W_l, C_l)` it was recovered from (see the file comment).
+/// Non-finite observations are left out of their pixel's fit. Rows without terms stay empty.
+/// \throw InvalidArgument if the LTM is not coded or the data do not fit its geometry;
+///        Cancelled if the progress callback said stop (the LTM is then unchanged).
+CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const CodePruningOptions& options = {});
+
+/// Data-free compaction: keeps each row's `maxTerms` largest weights (0 = all) and rounds
+/// weights to `weightBits` mantissa bits. Without data the dropped mass is not refit: prefer the
+/// overload with data. \throw InvalidArgument if the LTM is not coded or an option is out of range.
+CodePruningReport pruneCodes(Ltm& ltm, int maxTerms, int weightBits = 23);
+
+/// `value` rounded to nearest with `bits` (0..23) mantissa bits kept (float32: 23 = unchanged).
+float roundMantissa(float value, int bits);
+
+}  // namespace vitrail

@@ -1,0 +1,219 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/model/lod.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "vitrail/relight/relight.h"
+
+namespace vitrail {
+
+namespace {
+
+int floorDiv2(int v) { return v >= 0 ? v / 2 : -((-v + 1) / 2); }
+int halfUp(int n) { return (n + 1) / 2; }
+
+// Row (x, y, c, s) as ν weights, `[w][w]`: the band's, or the decoded codes (cells a shifted
+// atom puts outside the light plane dropped, as Ltm::decode does).
+void rowWeights(const Ltm& t, int x, int y, int c, int s, float* dst) {
+  const BandGeometry& g = t.geometry();
+  const int nu = g.nu(), w = g.window();
+  if (t.kind() == LtmKind::Banded) {
+    const float* src = t.weights(x, y, c) + std::size_t(s) * nu;
+    std::copy(src, src + nu, dst);
+    return;
+  }
+  std::fill(dst, dst + nu, 0.f);
+  const Anchor a = g.anchor(x, y);
+  const int wd = t.atoms().window, o = t.atomOffset();
+  const std::size_t r = t.rowIndex(x, y, c, s);
+  for (const CodeTerm* e = t.termsBegin(r); e != t.termsEnd(r); ++e) {
+    const float* atom = t.atoms().atom(e->atom);
+    for (int i = 0; i < wd; ++i)
+      for (int j = 0; j < wd; ++j) {
+        const int wi = i + o + e->dy, wj = j + o + e->dx;
+        if (g.cellInside(a, wi, wj)) dst[wi * w + wj] += e->weight * atom[i * wd + j];
+      }
+  }
+}
+
+// The 2 × 2 block of fine pixels of coarse pixel (X, Y), clipped to the fine camera.
+struct Block {
+  int x0, y0, x1, y1;  // [x0, x1) × [y0, y1)
+  int count() const { return (x1 - x0) * (y1 - y0); }
+};
+Block blockOf(Size2 fine, int X, int Y) {
+  return {2 * X, 2 * Y, std::min(2 * X + 2, fine.width), std::min(2 * Y + 2, fine.height)};
+}
+
+}  // namespace
+
+BandGeometry coarsenGeometry(const BandGeometry& g, int window) {
+  const Size2 cam{halfUp(g.camera().width), halfUp(g.camera().height)};
+  const Size2 light{halfUp(g.light().width), halfUp(g.light().height)};
+  const bool even = g.camera().width % 2 == 0 && g.camera().height % 2 == 0 && g.light().width % 2 == 0 &&
+                    g.light().height % 2 == 0;
+  if (!g.hasAffine() && even) return BandGeometry(cam, light, window);
+  // Fine camera x = 2 X (continuous), fine light u = 2 u': same linear part, offset halved.
+  Affine2 a = g.mapping();
+  a.m[2] *= 0.5;
+  a.m[5] *= 0.5;
+  return BandGeometry(cam, light, window, a);
+}
+
+int coarsenWindow(const BandGeometry& g) {
+  const BandGeometry c = coarsenGeometry(g, 1);
+  const int h = g.halfWindow();
+  const Size2 lp = g.light();
+  int hc = 0;
+  for (int Y = 0; Y < c.camera().height; ++Y)
+    for (int X = 0; X < c.camera().width; ++X) {
+      const Anchor A = c.anchor(X, Y);
+      const Block b = blockOf(g.camera(), X, Y);
+      for (int y = b.y0; y < b.y1; ++y)
+        for (int x = b.x0; x < b.x1; ++x) {
+          const Anchor a = g.anchor(x, y);
+          // Light cells of the fine window on the plane (others are structural zeros).
+          const int u0 = std::max(a.x - h, 0), u1 = std::min(a.x + h, lp.width - 1);
+          const int v0 = std::max(a.y - h, 0), v1 = std::min(a.y + h, lp.height - 1);
+          if (u0 > u1 || v0 > v1) continue;
+          hc = std::max({hc, A.x - floorDiv2(u0), floorDiv2(u1) - A.x, A.y - floorDiv2(v0), floorDiv2(v1) - A.y});
+        }
+    }
+  return 2 * hc + 1;
+}
+
+Ltm coarsen(const Ltm& ltm, int threads) {
+  const BandGeometry& g = ltm.geometry();
+  require(g.camera().width > 1 || g.camera().height > 1, "coarsen: the camera is a single pixel; nothing to pool");
+  require(g.light().width > 1 || g.light().height > 1, "coarsen: the light plane is a single pixel; nothing to pool");
+  const BandGeometry gc = coarsenGeometry(g, coarsenWindow(g));
+  const int C = ltm.channels(), S = ltm.slots(), w = g.window(), nu = g.nu(), wc = gc.window(), hc = gc.halfWindow();
+  Ltm out = Ltm::zeros(gc, C, ltm.coupling());
+  parallelFor(0, gc.camera().height, threads, [&](std::int64_t YY, int) {
+    const int Y = int(YY);
+    std::vector<float> row(nu);
+    for (int X = 0; X < gc.camera().width; ++X) {
+      const Anchor A = gc.anchor(X, Y);
+      const Block b = blockOf(g.camera(), X, Y);
+      const float scale = 1.f / float(b.count());
+      for (int y = b.y0; y < b.y1; ++y)
+        for (int x = b.x0; x < b.x1; ++x) {
+          const Anchor a = g.anchor(x, y);
+          for (int c = 0; c < C; ++c)
+            for (int s = 0; s < S; ++s) {
+              rowWeights(ltm, x, y, c, s, row.data());
+              float* dst = out.weights(X, Y, c) + std::size_t(s) * wc * wc;
+              for (int i = 0; i < w; ++i)
+                for (int j = 0; j < w; ++j) {
+                  const float v = row[i * w + j];
+                  if (v == 0.f) continue;
+                  const auto m = g.cell(a, i, j);
+                  const int ci = floorDiv2(m[1]) - A.y + hc, cj = floorDiv2(m[0]) - A.x + hc;
+                  // coarsenWindow holds every on-plane cell; weights off the plane are zero.
+                  if (ci < 0 || cj < 0 || ci >= wc || cj >= wc) continue;
+                  dst[ci * wc + cj] += v * scale;
+                }
+            }
+        }
+    }
+  });
+  out.metadata() = ltm.metadata();
+  std::int64_t level = 0;
+  if (auto it = ltm.metadata().find("lod_level"); it != ltm.metadata().end())
+    if (const auto* v = std::get_if<std::int64_t>(&it->second)) level = *v;
+  out.metadata()["lod_level"] = level + 1;
+  out.metadata()["lod_source_window"] = std::int64_t(w);
+  return out;
+}
+
+Image poolLight(ConstImageView light, int level) {
+  require(level >= 0, "pool_light: level must be >= 0, got ", level);
+  Image cur(light.height, light.width, light.channels);
+  std::copy(light.data, light.data + light.count(), cur.data());
+  for (int k = 0; k < level; ++k) {
+    const int H = halfUp(cur.height()), W = halfUp(cur.width()), C = cur.channels();
+    Image next(H, W, C);
+    for (int v = 0; v < H; ++v)
+      for (int u = 0; u < W; ++u) {
+        const int v1 = std::min(2 * v + 2, cur.height()), u1 = std::min(2 * u + 2, cur.width());
+        const float n = float((v1 - 2 * v) * (u1 - 2 * u));
+        for (int c = 0; c < C; ++c) {
+          float acc = 0.f;
+          for (int y = 2 * v; y < v1; ++y)
+            for (int x = 2 * u; x < u1; ++x) acc += cur.at(y, x, c);
+          next.at(v, u, c) = acc / n;
+        }
+      }
+    cur = std::move(next);
+  }
+  return cur;
+}
+
+int chooseLevel(double footprint, int levels, int overrideLevel, double bias) {
+  require(levels >= 1, "choose_level: the pyramid needs at least one level, got ", levels);
+  require(std::isfinite(bias), "choose_level: bias must be finite, got ", bias);
+  if (overrideLevel >= 0) {
+    if (overrideLevel >= levels)
+      throw OutOfRange(detail::concat("choose_level: override level ", overrideLevel, " but the pyramid has ", levels,
+                                      " level(s)"));
+    return overrideLevel;
+  }
+  require(std::isfinite(footprint) && footprint > 0, "choose_level: footprint (screen pixels per LTM pixel) must be "
+          "positive and finite, got ", footprint);
+  const double lod = std::floor(std::log2(1.0 / footprint) + bias + 1e-9);
+  return int(std::clamp(lod, 0.0, double(levels - 1)));
+}
+
+LodPyramid LodPyramid::build(const Ltm& ltm, const LodOptions& options) {
+  require(options.levels >= 0, "lod_pyramid: levels must be >= 0 (0 = automatic), got ", options.levels);
+  resolveThreads(options.threads);
+  int levels = options.levels;
+  if (levels == 0) {
+    levels = 1;
+    Size2 cam = ltm.geometry().camera(), light = ltm.geometry().light();
+    while (levels < 12) {
+      cam = {halfUp(cam.width), halfUp(cam.height)};
+      light = {halfUp(light.width), halfUp(light.height)};
+      if (std::min(cam.width, cam.height) < 16 || std::min(light.width, light.height) < 4) break;
+      ++levels;
+    }
+  }
+  LodPyramid p;
+  p.levels_.reserve(levels);
+  p.levels_.push_back(ltm);
+  ProgressTracker tracker(levels, options.progress);
+  tracker.advance(1);
+  for (int k = 1; k < levels; ++k) {
+    tracker.throwIfCancelled("lod_pyramid");
+    p.levels_.push_back(coarsen(p.levels_.back(), options.threads));
+    tracker.advance(1);
+  }
+  tracker.finish();
+  tracker.throwIfCancelled("lod_pyramid");
+  return p;
+}
+
+const Ltm& LodPyramid::level(int k) const {
+  if (k < 0 || k >= levels())
+    throw OutOfRange(detail::concat("LodPyramid: level ", k, " but the pyramid has ", levels(), " level(s)"));
+  return levels_[std::size_t(k)];
+}
+
+Image LodPyramid::relight(ConstImageView light, int k, int threads) const {
+  const Ltm& t = level(k);
+  const Size2 l0 = levels_.front().geometry().light(), lk = t.geometry().light();
+  if (light.size() == lk) return vitrail::relight(t, light, threads);
+  require(light.size() == l0, "LodPyramid.relight: light is ", light.width, "x", light.height, "; expected level 0's ",
+          l0.width, "x", l0.height, " or level ", k, "'s ", lk.width, "x", lk.height);
+  const Image pooled = poolLight(light, k);
+  return vitrail::relight(t, pooled.view(), threads);
+}
+
+std::size_t LodPyramid::bytes() const {
+  std::size_t b = 0;
+  for (const Ltm& t : levels_) b += t.bandBytes();
+  return b;
+}
+
+}  // namespace vitrail

@@ -1,0 +1,704 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "vitrail/relight/prepared.h"
+
+#include <Eigen/Core>
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <mutex>
+#include <sstream>
+#include <vector>
+
+#if defined(__AVX2__) && defined(__F16C__) && defined(__FMA__)
+#include <immintrin.h>
+#define VITRAIL_HAVE_F16C 1
+#endif
+
+#include "vitrail/model/parallel.h"
+#include "vitrail/relight/relight.h"
+
+namespace vitrail {
+
+namespace {
+
+// ---- IEEE half precision --------------------------------------------------------------------
+
+inline std::uint16_t toHalf(float f) {
+#ifdef VITRAIL_HAVE_F16C
+  return std::uint16_t(_cvtss_sh(f, _MM_FROUND_TO_NEAREST_INT));
+#else
+  // Round to nearest even; weights here are finite and non-negative or small signed values.
+  std::uint32_t x;
+  std::memcpy(&x, &f, 4);
+  const std::uint32_t sign = (x >> 16) & 0x8000u;
+  x &= 0x7fffffffu;
+  if (x >= 0x47800000u) return std::uint16_t(sign | 0x7c00u);  // overflow -> inf
+  if (x < 0x38800000u) {                                          // subnormal or zero
+    if (x < 0x33000000u) return std::uint16_t(sign);
+    const std::uint32_t m = (x & 0x7fffffu) | 0x800000u;
+    const int shift = 126 - int(x >> 23);
+    std::uint32_t h = m >> (shift + 1);
+    const std::uint32_t rem = m & ((1u << (shift + 1)) - 1), half = 1u << shift;
+    if (rem > half || (rem == half && (h & 1u))) ++h;
+    return std::uint16_t(sign | h);
+  }
+  std::uint32_t h = ((x - 0x38000000u) >> 13);
+  const std::uint32_t rem = x & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h;
+  return std::uint16_t(sign | h);
+#endif
+}
+
+inline float fromHalf(std::uint16_t h) {
+#ifdef VITRAIL_HAVE_F16C
+  return _cvtsh_ss(h);
+#else
+  const std::uint32_t sign = std::uint32_t(h & 0x8000u) << 16;
+  std::uint32_t e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  if (e == 0) {
+    if (m == 0) {
+      x = sign;
+    } else {  // subnormal
+      e = 127 - 15 + 1;
+      while (!(m & 0x400u)) { m <<= 1; --e; }
+      x = sign | (e << 23) | ((m & 0x3ffu) << 13);
+    }
+  } else if (e == 31) {
+    x = sign | 0x7f800000u | (m << 13);
+  } else {
+    x = sign | ((e + 127 - 15) << 23) | (m << 13);
+  }
+  float f;
+  std::memcpy(&f, &x, 4);
+  return f;
+#endif
+}
+
+// ---- dot products ---------------------------------------------------------------------------
+
+inline float dot(const float* a, const float* b, int n) {
+  float acc = 0.f;
+#pragma omp simd reduction(+ : acc)
+  for (int i = 0; i < n; ++i) acc += a[i] * b[i];
+  return acc;
+}
+
+#ifdef VITRAIL_HAVE_F16C
+inline float hsum(__m256 v) {
+  __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  s = _mm_add_ss(s, _mm_movehdup_ps(s));
+  return _mm_cvtss_f32(s);
+}
+#endif
+
+#ifdef VITRAIL_HAVE_F16C
+// Rows padded to whole 8-float vectors (n % 8 == 0): four independent FMA chains hide latency.
+inline float dotPadded(const float* a, const float* b, int n) {
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
+  int i = 0;
+  for (; i + 32 <= n; i += 32) {
+    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+    v1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
+    v2 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
+    v3 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
+  }
+  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
+}
+inline __m256 loadHalf(const std::uint16_t* a) {
+  return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a)));
+}
+inline float dotPadded(const std::uint16_t* a, const float* b, int n) {
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
+  int i = 0;
+  for (; i + 32 <= n; i += 32) {
+    v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
+    v1 = _mm256_fmadd_ps(loadHalf(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
+    v2 = _mm256_fmadd_ps(loadHalf(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
+    v3 = _mm256_fmadd_ps(loadHalf(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
+  }
+  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
+  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
+}
+#endif
+
+inline float dot(const std::uint16_t* a, const float* b, int n) {
+  int i = 0;
+  float acc = 0.f;
+#ifdef VITRAIL_HAVE_F16C
+  __m256 v = _mm256_setzero_ps();
+  for (; i + 8 <= n; i += 8)
+    v = _mm256_fmadd_ps(_mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a + i))),
+                        _mm256_loadu_ps(b + i), v);
+  acc = hsum(v);
+#endif
+  for (; i < n; ++i) acc += fromHalf(a[i]) * b[i];
+  return acc;
+}
+
+// ---- light handling -------------------------------------------------------------------------
+
+void checkLight(const BandGeometry& g, int C, Coupling coupling, ConstImageView light, const char* who) {
+  require(light.data != nullptr || light.count() == 0, who, ": light has no data");
+  require(light.width == g.light().width && light.height == g.light().height, who, ": light is ", light.width,
+          "x", light.height, " but the LTM's light plane is ", g.light().width, "x", g.light().height);
+  require(light.channels == C || light.channels == 1, who, ": light has ", light.channels,
+          " channel(s); expected ", C, " or 1");
+  (void)coupling;
+}
+
+// Light channel planes `[C_l][H_l + 2 pad][W_l + 2 pad]`, zero outside the light plane.
+void padLight(ConstImageView light, int pad, std::vector<float>& out, int& stride) {
+  stride = light.width + 2 * pad;
+  const std::size_t planeSize = std::size_t(stride) * (light.height + 2 * pad);
+  out.assign(planeSize * light.channels, 0.f);
+  for (int c = 0; c < light.channels; ++c) {
+    float* dst = out.data() + planeSize * c;
+    for (int v = 0; v < light.height; ++v) {
+      const float* src = light.pixel(v, 0) + c;
+      float* row = dst + std::size_t(v + pad) * stride + pad;
+      for (int u = 0; u < light.width; ++u) row[u] = src[std::size_t(u) * light.channels];
+    }
+  }
+}
+
+// Every p×p patch whose top-left (padded coordinates) is (i, j), for i < dh, j < dw, laid out
+// as a (dh dw) × q row-major matrix (q ≥ p², the tail zero).
+void patchMatrix(const float* plane, int stride, int dw, int dh, int p, std::size_t q, float* out, int threads) {
+  parallelFor(0, dh, threads, [&](std::int64_t v, int) {
+    for (int u = 0; u < dw; ++u) {
+      float* dst = out + (std::size_t(v) * dw + u) * q;
+      for (int i = 0; i < p; ++i)
+        for (int j = 0; j < p; ++j) dst[i * p + j] = plane[(std::size_t(v) + i) * stride + u + j];
+      for (std::size_t k = std::size_t(p) * p; k < q; ++k) dst[k] = 0.f;
+    }
+  });
+}
+
+// Dot of a row with a window, both `n` floats long (n a multiple of 8 takes the SIMD kernel).
+template <class W>
+inline float rowDot(const W* row, const float* window, int n) {
+#ifdef VITRAIL_HAVE_F16C
+  if (n % 8 == 0) return dotPadded(row, window, n);
+#endif
+  return dot(row, window, n);
+}
+
+using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// out (m × n) = a (m × k) · b (k × n), all row-major, in row blocks over the threads.
+void gemm(const float* a, const float* b, float* out, std::int64_t m, int k, int n, int threads) {
+  const std::int64_t block = 2048;
+  const std::int64_t blocks = (m + block - 1) / block;
+  Eigen::Map<const RowMatrix> B(b, k, n);
+  parallelFor(0, blocks, threads, [&](std::int64_t bi, int) {
+    const std::int64_t r0 = bi * block, rows = std::min(block, m - r0);
+    Eigen::Map<const RowMatrix> A(a + r0 * k, rows, k);
+    Eigen::Map<RowMatrix> C(out + r0 * n, rows, n);
+    C.noalias() = A * B;
+  });
+}
+
+constexpr std::int32_t kOutside = std::numeric_limits<std::int32_t>::min();
+
+// The w×w row (S ν floats for all slots) of a coded row, shifted atoms placed without clipping:
+// cells outside the light plane meet zero light in every per-frame layout, exactly as relight().
+void decodeUnclipped(const Ltm& t, std::size_t r, float* row) {
+  const int w = t.geometry().window(), wd = t.atoms().window, o = t.atomOffset();
+  std::fill(row, row + t.geometry().nu(), 0.f);
+  for (const CodeTerm* e = t.termsBegin(r); e != t.termsEnd(r); ++e) {
+    const float* atom = t.atoms().atom(e->atom);
+    for (int i = 0; i < wd; ++i)
+      for (int j = 0; j < wd; ++j) row[(i + o + e->dy) * w + j + o + e->dx] += e->weight * atom[i * wd + j];
+  }
+}
+
+}  // namespace
+
+const char* relightPathName(RelightPath path) {
+  switch (path) {
+    case RelightPath::Auto: return "auto";
+    case RelightPath::Codes: return "codes";
+    case RelightPath::Band: return "band";
+    case RelightPath::Planes: return "planes";
+    case RelightPath::Basis: return "basis";
+  }
+  return "?";
+}
+
+RelightPath relightPathFromName(const std::string& name) {
+  for (RelightPath p : {RelightPath::Auto, RelightPath::Codes, RelightPath::Band, RelightPath::Planes, RelightPath::Basis})
+    if (name == relightPathName(p)) return p;
+  throw InvalidArgument(detail::concat("relight path must be one of auto, codes, band, planes, basis; got '", name, "'"));
+}
+
+double RelightCosts::of(RelightPath p) const {
+  switch (p) {
+    case RelightPath::Codes: return codes;
+    case RelightPath::Band: return band;
+    case RelightPath::Planes: return planes;
+    case RelightPath::Basis: return basis;
+    default: return std::numeric_limits<double>::infinity();
+  }
+}
+
+struct PreparedRelighter::Impl {
+  BandGeometry g;
+  int C = 0, S = 0, nu = 0, w = 0, h = 0;
+  std::int64_t rows = 0;
+  RelightPath path = RelightPath::Auto;
+  RelightPrecision precision = RelightPrecision::Float32;
+  int threads = 0;
+  RelightCosts costs;
+
+  std::vector<std::int32_t> anchorX, anchorY;  // per pixel; kOutside when outside the plane
+  struct OutsideRows {
+    int x = 0, y = 0;
+    Anchor a;
+    std::vector<float> weights;  // C S ν, clipped
+  };
+  std::vector<OutsideRows> outside;
+
+  std::shared_ptr<const Ltm> codes;     // Codes
+  std::vector<float> band32;            // Band / Basis coefficients, float32
+  std::vector<std::uint16_t> band16;    // ... float16
+  int rowWidth = 0;                     // floats a row in band32/band16: ν (Band) or r (Basis)
+
+  std::vector<float> basisT;  // Basis: Vᵀ, ν × r row-major
+  int rank = 0;
+  double basisError = 0;
+
+  std::vector<float> atomsT;  // Planes: Dᵀ of the used atoms, w_d² × K_u row-major
+  int wd = 0, o = 0, usedAtoms = 0;
+  std::vector<std::uint32_t> planeStart;
+  struct PlaneTerm {
+    std::int32_t offset;
+    float weight;
+  };
+  std::vector<PlaneTerm> planeTerms;
+
+  mutable std::mutex mutex;
+  mutable std::vector<float> padded, patches, products;
+
+  std::size_t bytes() const {
+    std::size_t b = band32.size() * 4 + band16.size() * 2 + basisT.size() * 4 + atomsT.size() * 4 +
+                    planeStart.size() * 4 + planeTerms.size() * sizeof(PlaneTerm) + anchorX.size() * 8;
+    for (const auto& r : outside) b += r.weights.size() * 4;
+    if (codes) b += codes->bandBytes();
+    return b;
+  }
+
+  int lightChannel(int Cl, int c, int s) const { return Cl == 1 ? 0 : (S == 1 ? c : s); }
+
+  void prepareBand(const Ltm& t);
+  void prepareBasis(const Ltm& t, double tolerance);
+  void preparePlanes(const Ltm& t);
+  void estimateCosts(const Ltm& t, int lightChannels, int rankGuess);
+  void relightOutside(const std::vector<float>& planes, int stride, int Cl, ImageView out) const;
+};
+
+void PreparedRelighter::Impl::prepareBand(const Ltm& t) {
+  // Rows padded to whole 8-float vectors, matched by the frame's window matrix.
+  rowWidth = (nu + 7) / 8 * 8;
+  const std::size_t n = std::size_t(rows) * rowWidth;
+  std::vector<float> values(n, 0.f);
+  parallelFor(0, rows, threads, [&](std::int64_t r, int) {
+    float* dst = values.data() + r * rowWidth;
+    if (t.kind() == LtmKind::Banded)
+      std::copy(t.band().data() + r * nu, t.band().data() + (r + 1) * nu, dst);
+    else
+      decodeUnclipped(t, std::size_t(r), dst);
+  });
+  if (precision == RelightPrecision::Float16) {
+    band16.resize(n);
+    parallelFor(0, rows / 4096 + 1, threads, [&](std::int64_t b, int) {
+      const std::size_t e = std::min(n, std::size_t(b + 1) * 4096 * rowWidth);
+      for (std::size_t i = std::size_t(b) * 4096 * rowWidth; i < e; ++i) band16[i] = toHalf(values[i]);
+    });
+  } else {
+    band32 = std::move(values);
+  }
+}
+
+void PreparedRelighter::Impl::prepareBasis(const Ltm& t, double tolerance) {
+  // Principal directions of the rows, from a sample of at most ~20000 rows.
+  const std::int64_t step = std::max<std::int64_t>(1, rows / 20000);
+  Eigen::MatrixXd gram = Eigen::MatrixXd::Zero(nu, nu);
+  std::vector<float> row(nu);
+  Eigen::VectorXd v(nu);
+  for (std::int64_t r = 0; r < rows; r += step) {
+    if (t.kind() == LtmKind::Banded)
+      std::copy(t.band().data() + r * nu, t.band().data() + (r + 1) * nu, row.begin());
+    else
+      decodeUnclipped(t, std::size_t(r), row.data());
+    for (int i = 0; i < nu; ++i) v[i] = row[i];
+    gram.selfadjointView<Eigen::Lower>().rankUpdate(v);
+  }
+  gram = gram.selfadjointView<Eigen::Lower>();
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(gram);
+  const Eigen::VectorXd& lambda = eig.eigenvalues();  // ascending
+  const double total = std::max(lambda.sum(), 0.0);
+  // Smallest r whose discarded energy fraction is within tolerance².
+  double tail = total;
+  rank = 0;
+  while (rank < nu && (total <= 0 || tail > tolerance * tolerance * total)) {
+    tail -= std::max(0.0, lambda[nu - 1 - rank]);
+    ++rank;
+  }
+  // Whole 8-float vectors cost the same as a partial one: round up (more accuracy, free).
+  const int rounded = std::min(nu, (std::max(rank, 1) + 7) / 8 * 8);
+  for (; rank < rounded; ++rank) tail -= std::max(0.0, lambda[nu - 1 - rank]);
+  basisError = total > 0 ? std::sqrt(std::max(0.0, tail) / total) : 0.0;
+  basisT.assign(std::size_t(nu) * rank, 0.f);
+  for (int i = 0; i < nu; ++i)
+    for (int k = 0; k < rank; ++k) basisT[std::size_t(i) * rank + k] = float(eig.eigenvectors()(i, nu - 1 - k));
+  rowWidth = rank;
+
+  // Coefficients c = V τ per row. Coded rows: from a table of V · (shifted atom), s r a row.
+  std::vector<float> coef(std::size_t(rows) * rank, 0.f);
+  Eigen::Map<const RowMatrix> Vt(basisT.data(), nu, rank);
+  if (t.kind() == LtmKind::Banded) {
+    Eigen::Map<const RowMatrix> band(t.band().data(), rows, nu);
+    const std::int64_t block = 4096;
+    parallelFor(0, (rows + block - 1) / block, threads, [&](std::int64_t b, int) {
+      const std::int64_t r0 = b * block, n = std::min(block, rows - r0);
+      Eigen::Map<RowMatrix>(coef.data() + r0 * rank, n, rank).noalias() = band.middleRows(r0, n) * Vt;
+    });
+  } else {
+    const AtomSet& atoms = t.atoms();
+    const int wdA = atoms.window, oA = t.atomOffset(), side = 2 * oA + 1;
+    std::vector<float> table(std::size_t(atoms.count) * side * side * rank, 0.f);
+    parallelFor(0, atoms.count, threads, [&](std::int64_t k, int) {
+      std::vector<float> shifted(nu);
+      for (int dy = -oA; dy <= oA; ++dy)
+        for (int dx = -oA; dx <= oA; ++dx) {
+          std::fill(shifted.begin(), shifted.end(), 0.f);
+          const float* a = atoms.atom(int(k));
+          for (int i = 0; i < wdA; ++i)
+            for (int j = 0; j < wdA; ++j) shifted[(i + oA + dy) * w + j + oA + dx] = a[i * wdA + j];
+          float* dst = table.data() + ((std::size_t(k) * side + dy + oA) * side + dx + oA) * rank;
+          Eigen::Map<Eigen::RowVectorXf>(dst, rank).noalias() = Eigen::Map<const Eigen::RowVectorXf>(shifted.data(), nu) * Vt;
+        }
+    });
+    parallelFor(0, rows, threads, [&](std::int64_t r, int) {
+      float* c = coef.data() + r * rank;
+      for (const CodeTerm* e = t.termsBegin(std::size_t(r)); e != t.termsEnd(std::size_t(r)); ++e) {
+        const float* tv = table.data() + ((std::size_t(e->atom) * side + e->dy + oA) * side + e->dx + oA) * rank;
+        for (int k = 0; k < rank; ++k) c[k] += e->weight * tv[k];
+      }
+    });
+  }
+  if (precision == RelightPrecision::Float16) {
+    band16.resize(coef.size());
+    for (std::size_t i = 0; i < coef.size(); ++i) band16[i] = toHalf(coef[i]);
+  } else {
+    band32 = std::move(coef);
+  }
+}
+
+void PreparedRelighter::Impl::preparePlanes(const Ltm& t) {
+  const AtomSet& atoms = t.atoms();
+  wd = atoms.window;
+  o = t.atomOffset();
+  const int nud = wd * wd;
+  std::vector<int> remap(atoms.count, -1);
+  for (const CodeTerm& e : t.terms()) remap[e.atom] = 0;
+  usedAtoms = 0;
+  for (int& k : remap)
+    if (k == 0) k = usedAtoms++;
+  atomsT.assign(std::size_t(nud) * std::max(usedAtoms, 1), 0.f);
+  for (int k = 0; k < atoms.count; ++k)
+    if (remap[k] >= 0)
+      for (int i = 0; i < nud; ++i) atomsT[std::size_t(i) * usedAtoms + remap[k]] = atoms.atom(k)[i];
+  const std::size_t nTerms = t.terms().size();
+  require(nTerms < std::size_t(std::numeric_limits<std::uint32_t>::max()),
+          "PreparedRelighter: planes path holds at most 2^32 terms, the LTM has ", nTerms);
+  const int Wa = g.light().width + 2 * o;
+  const std::int64_t span = (std::int64_t(2 * o) * Wa + 2 * o) * usedAtoms + usedAtoms;
+  require(span < std::numeric_limits<std::int32_t>::max(), "PreparedRelighter: planes path offsets overflow");
+  planeStart.resize(std::size_t(rows) + 1);
+  planeTerms.resize(nTerms);
+  const auto& starts = t.rowStarts();
+  for (std::int64_t r = 0; r <= rows; ++r) planeStart[r] = std::uint32_t(starts[r]);
+  parallelFor(0, rows, threads, [&](std::int64_t r, int) {
+    for (std::uint64_t e = starts[r]; e < starts[r + 1]; ++e) {
+      const CodeTerm& term = t.terms()[e];
+      planeTerms[e] = {std::int32_t((std::int64_t(o + term.dy) * Wa + (o + term.dx)) * usedAtoms + remap[term.atom]),
+                       term.weight};
+    }
+  });
+}
+
+void PreparedRelighter::Impl::estimateCosts(const Ltm& t, int Cl, int rankGuess) {
+  // Rough constants of one AVX2 core; only their ratios decide.
+  const double T = double(resolveThreads(threads));
+  const double dotRate = 6e9 * T, gemmRate = 2e10 * T, gatherRate = 6e8 * T, bandwidth = 1.2e10;
+  const double inf = std::numeric_limits<double>::infinity();
+  const double R = double(rows), Ml = double(g.lightPixels());
+  const double bytesPerWeight = precision == RelightPrecision::Float16 ? 2 : 4;
+  costs.band = Cl * Ml * nu * 8 / bandwidth + R * nu / dotRate + R * nu * bytesPerWeight / bandwidth;
+  const double r = rankGuess;
+  costs.basis = Cl * Ml * nu * 8 / bandwidth + Cl * Ml * nu * r / gemmRate + R * r / dotRate +
+                R * r * bytesPerWeight / bandwidth;
+  if (t.kind() == LtmKind::Coded) {
+    const double s = R > 0 ? double(t.terms().size()) / R : 0;
+    const int wdA = t.atoms().window, oA = t.atomOffset();
+    const double nud = double(wdA) * wdA;
+    std::vector<char> used(t.atoms().count, 0);
+    for (const CodeTerm& e : t.terms()) used[e.atom] = 1;
+    const double Ku = double(std::count(used.begin(), used.end(), 1));
+    const double Ma = double(g.light().width + 2 * oA) * (g.light().height + 2 * oA);
+    costs.codes = R * s * nud / (dotRate / 3) + R * s * 8 / bandwidth;
+    costs.planes = Cl * Ma * nud * 8 / bandwidth + Cl * Ma * nud * Ku / gemmRate + Cl * Ma * Ku * 4 / bandwidth +
+                   R * s / gatherRate + R * s * 8 / bandwidth;
+  } else {
+    costs.codes = costs.band;  // the stored band is read as is
+    costs.planes = inf;
+  }
+}
+
+void PreparedRelighter::Impl::relightOutside(const std::vector<float>& planes, int stride, int Cl, ImageView out) const {
+  const std::size_t planeSize = std::size_t(stride) * (g.light().height + 2 * h);
+  for (const OutsideRows& o2 : outside) {
+    float* dst = out.pixel(o2.y, o2.x);
+    for (int c = 0; c < C; ++c) {
+      float acc = 0.f;
+      for (int s = 0; s < S; ++s) {
+        const float* plane = planes.data() + planeSize * lightChannel(Cl, c, s);
+        const float* wts = o2.weights.data() + (std::size_t(c) * S + s) * nu;
+        for (int i = 0; i < w; ++i)
+          for (int j = 0; j < w; ++j) {
+            const std::int64_t m = g.lightIndex(o2.a, i, j);
+            if (m < 0) continue;
+            const int u = int(m % g.light().width), v = int(m / g.light().width);
+            acc += wts[i * w + j] * plane[std::size_t(v + h) * stride + u + h];
+          }
+      }
+      dst[c] = acc;
+    }
+  }
+}
+
+PreparedRelighter::PreparedRelighter(const Ltm& ltm, const PreparedRelightOptions& options)
+    : impl_(std::make_unique<Impl>()) {
+  Impl& m = *impl_;
+  require(ltm.channels() >= 1, "PreparedRelighter: the LTM is empty");
+  require(options.basisTolerance >= 0 && options.basisTolerance < 1 && std::isfinite(options.basisTolerance),
+          "PreparedRelighter: basis tolerance must be in [0, 1), got ", options.basisTolerance);
+  require(options.lightChannels >= 0, "PreparedRelighter: light channels must be >= 0, got ", options.lightChannels);
+  resolveThreads(options.threads);
+  m.g = ltm.geometry();
+  m.C = ltm.channels();
+  m.S = ltm.slots();
+  m.nu = m.g.nu();
+  m.w = m.g.window();
+  m.h = m.g.halfWindow();
+  m.rows = m.g.cameraPixels() * m.C * m.S;
+  m.precision = options.precision;
+  m.threads = options.threads;
+  const bool coded = ltm.kind() == LtmKind::Coded;
+  require(options.path != RelightPath::Planes || coded,
+          "PreparedRelighter: the planes path needs a coded LTM; this one is banded");
+  require(options.path != RelightPath::Basis || options.basisTolerance > 0,
+          "PreparedRelighter: the basis path is lossy and needs basis_tolerance > 0");
+  const int Cl = options.lightChannels > 0 ? options.lightChannels : m.C;
+  m.estimateCosts(ltm, Cl, std::max(1, m.nu / 4));
+
+  m.path = options.path;
+  if (m.path == RelightPath::Auto) {
+    // Exact paths first; the lossy basis only when allowed, priced with its actual rank.
+    RelightPath best = RelightPath::Band;
+    for (RelightPath p : {RelightPath::Codes, RelightPath::Planes})
+      if (m.costs.of(p) < m.costs.of(best)) best = p;
+    if (options.basisTolerance > 0) {
+      m.prepareBasis(ltm, options.basisTolerance);
+      m.estimateCosts(ltm, Cl, m.rank);
+      if (m.costs.basis < m.costs.of(best)) {
+        best = RelightPath::Basis;
+      } else {
+        m.band32.clear();
+        m.band16.clear();
+        m.basisT.clear();
+      }
+    }
+    m.path = best;
+  }
+  if (m.path == RelightPath::Codes) {
+    m.codes = std::make_shared<const Ltm>(ltm);
+    return;
+  }
+
+  // Anchors, and the rows of pixels whose window centre is off the plane (affine maps only).
+  const Size2 cam = m.g.camera(), lp = m.g.light();
+  m.anchorX.resize(std::size_t(cam.area()));
+  m.anchorY.resize(std::size_t(cam.area()));
+  std::vector<float> row(m.nu);
+  for (int y = 0; y < cam.height; ++y)
+    for (int x = 0; x < cam.width; ++x) {
+      const Anchor a = m.g.anchor(x, y);
+      const std::size_t p = std::size_t(y) * cam.width + x;
+      if (a.x >= 0 && a.y >= 0 && a.x < lp.width && a.y < lp.height) {
+        m.anchorX[p] = a.x;
+        m.anchorY[p] = a.y;
+        continue;
+      }
+      m.anchorX[p] = m.anchorY[p] = kOutside;
+      Impl::OutsideRows o2{x, y, a, std::vector<float>(std::size_t(m.C) * m.S * m.nu, 0.f)};
+      for (int c = 0; c < m.C; ++c)
+        for (int s = 0; s < m.S; ++s) {
+          float* dst = o2.weights.data() + (std::size_t(c) * m.S + s) * m.nu;
+          if (coded)
+            decodeUnclipped(ltm, ltm.rowIndex(x, y, c, s), dst);
+          else
+            std::copy(ltm.weights(x, y, c) + s * m.nu, ltm.weights(x, y, c) + (s + 1) * m.nu, dst);
+        }
+      m.outside.push_back(std::move(o2));
+    }
+
+  switch (m.path) {
+    case RelightPath::Band: m.prepareBand(ltm); break;
+    case RelightPath::Planes: m.preparePlanes(ltm); break;
+    case RelightPath::Basis:
+      if (m.basisT.empty()) m.prepareBasis(ltm, options.basisTolerance);
+      m.estimateCosts(ltm, Cl, m.rank);
+      break;
+    default: break;
+  }
+}
+
+PreparedRelighter::~PreparedRelighter() = default;
+PreparedRelighter::PreparedRelighter(PreparedRelighter&&) noexcept = default;
+PreparedRelighter& PreparedRelighter::operator=(PreparedRelighter&&) noexcept = default;
+
+RelightPath PreparedRelighter::path() const { return impl_->path; }
+RelightPrecision PreparedRelighter::precision() const { return impl_->precision; }
+std::size_t PreparedRelighter::bytes() const { return impl_->bytes(); }
+const RelightCosts& PreparedRelighter::costs() const { return impl_->costs; }
+int PreparedRelighter::basisRank() const { return impl_->path == RelightPath::Basis ? impl_->rank : 0; }
+double PreparedRelighter::basisError() const { return impl_->path == RelightPath::Basis ? impl_->basisError : 0.0; }
+const BandGeometry& PreparedRelighter::geometry() const { return impl_->g; }
+int PreparedRelighter::channels() const { return impl_->C; }
+
+std::string PreparedRelighter::describe() const {
+  std::ostringstream os;
+  os << "PreparedRelighter(path=" << relightPathName(impl_->path)
+     << ", precision=" << (impl_->precision == RelightPrecision::Float16 ? "float16" : "float32")
+     << ", bytes=" << bytes();
+  if (impl_->path == RelightPath::Basis) os << ", rank=" << impl_->rank << ", error=" << impl_->basisError;
+  if (impl_->path == RelightPath::Planes) os << ", atoms=" << impl_->usedAtoms;
+  os << ", " << impl_->g.describe() << ")";
+  return os.str();
+}
+
+Image PreparedRelighter::relight(ConstImageView light) const {
+  Image out(impl_->g.camera().height, impl_->g.camera().width, impl_->C);
+  relight(light, out.view());
+  return out;
+}
+
+void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
+  const Impl& m = *impl_;
+  checkLight(m.g, m.C, Coupling::PerChannel, light, "PreparedRelighter.relight");
+  const Size2 cam = m.g.camera(), lp = m.g.light();
+  require(out.width == cam.width && out.height == cam.height && out.channels == m.C, "PreparedRelighter.relight: output is ",
+          out.width, "x", out.height, "x", out.channels, ", expected ", cam.width, "x", cam.height, "x", m.C);
+  if (m.path == RelightPath::Codes) return vitrail::relight(*m.codes, light, out, m.threads);
+
+  std::lock_guard<std::mutex> lock(m.mutex);
+  const int Cl = light.channels, C = m.C, S = m.S, w = m.w;
+  int stride = 0;
+  padLight(light, m.h, m.padded, stride);
+  const std::size_t planeSize = std::size_t(stride) * (lp.height + 2 * m.h);
+  const bool half = m.precision == RelightPrecision::Float16;
+
+  if (m.path == RelightPath::Band) {
+    // The window matrix (H_l W_l × ν, padded): camera pixels sharing a window share its row.
+    const std::int64_t Ml = m.g.lightPixels();
+    const int q = m.rowWidth;
+    m.patches.resize(std::size_t(Ml) * q * Cl);
+    for (int lc = 0; lc < Cl; ++lc)
+      patchMatrix(m.padded.data() + planeSize * lc, stride, lp.width, lp.height, w, q,
+                  m.patches.data() + std::size_t(Ml) * q * lc, m.threads);
+    parallelFor(0, cam.height, m.threads, [&](std::int64_t yy, int) {
+      const int y = int(yy);
+      for (int x = 0; x < cam.width; ++x) {
+        const std::size_t p = std::size_t(y) * cam.width + x;
+        if (m.anchorX[p] == kOutside) continue;
+        const std::size_t at = std::size_t(m.anchorY[p]) * lp.width + m.anchorX[p];
+        float* dst = out.pixel(y, x);
+        for (int c = 0; c < C; ++c) {
+          float acc = 0.f;
+          for (int s = 0; s < S; ++s) {
+            const float* lw = m.patches.data() + (std::size_t(Ml) * m.lightChannel(Cl, c, s) + at) * q;
+            const std::size_t r = (p * C + c) * S + s;
+            acc += half ? rowDot(m.band16.data() + r * q, lw, q) : rowDot(m.band32.data() + r * q, lw, q);
+          }
+          dst[c] = acc;
+        }
+      }
+    });
+  } else if (m.path == RelightPath::Basis) {
+    // Per light channel: the window matrix (H_l W_l × ν), then B = windows · Vᵀ (H_l W_l × r).
+    const std::int64_t Ml = m.g.lightPixels();
+    const int r = m.rank;
+    m.patches.resize(std::size_t(Ml) * m.nu);
+    m.products.resize(std::size_t(Ml) * r * Cl);
+    for (int lc = 0; lc < Cl; ++lc) {
+      patchMatrix(m.padded.data() + planeSize * lc, stride, lp.width, lp.height, w, std::size_t(m.nu), m.patches.data(),
+                  m.threads);
+      gemm(m.patches.data(), m.basisT.data(), m.products.data() + std::size_t(Ml) * r * lc, Ml, m.nu, r, m.threads);
+    }
+    parallelFor(0, cam.height, m.threads, [&](std::int64_t yy, int) {
+      const int y = int(yy);
+      for (int x = 0; x < cam.width; ++x) {
+        const std::size_t p = std::size_t(y) * cam.width + x;
+        if (m.anchorX[p] == kOutside) continue;
+        const std::size_t at = std::size_t(m.anchorY[p]) * lp.width + m.anchorX[p];
+        float* dst = out.pixel(y, x);
+        for (int c = 0; c < C; ++c) {
+          float acc = 0.f;
+          for (int s = 0; s < S; ++s) {
+            const float* b = m.products.data() + (std::size_t(Ml) * m.lightChannel(Cl, c, s) + at) * r;
+            const std::size_t row = (p * C + c) * S + s;
+            acc += half ? rowDot(m.band16.data() + row * r, b, r) : rowDot(m.band32.data() + row * r, b, r);
+          }
+          dst[c] = acc;
+        }
+      }
+    });
+  } else {  // Planes
+    const int Wa = lp.width + 2 * m.o, Ha = lp.height + 2 * m.o, Ku = m.usedAtoms, nud = m.wd * m.wd;
+    const std::size_t Ma = std::size_t(Wa) * Ha;
+    m.patches.resize(Ma * nud);
+    m.products.resize(Ma * Ku * Cl);
+    for (int lc = 0; lc < Cl && Ku > 0; ++lc) {
+      patchMatrix(m.padded.data() + planeSize * lc, stride, Wa, Ha, m.wd, std::size_t(nud), m.patches.data(), m.threads);
+      gemm(m.patches.data(), m.atomsT.data(), m.products.data() + Ma * Ku * lc, std::int64_t(Ma), nud, Ku, m.threads);
+    }
+    parallelFor(0, cam.height, m.threads, [&](std::int64_t yy, int) {
+      const int y = int(yy);
+      for (int x = 0; x < cam.width; ++x) {
+        const std::size_t p = std::size_t(y) * cam.width + x;
+        if (m.anchorX[p] == kOutside) continue;
+        const std::size_t base = (std::size_t(m.anchorY[p]) * Wa + m.anchorX[p]) * Ku;
+        float* dst = out.pixel(y, x);
+        for (int c = 0; c < C; ++c) {
+          float acc = 0.f;
+          for (int s = 0; s < S; ++s) {
+            const float* A = m.products.data() + Ma * Ku * m.lightChannel(Cl, c, s) + base;
+            const std::size_t row = (p * C + c) * S + s;
+            for (std::uint32_t e = m.planeStart[row]; e < m.planeStart[row + 1]; ++e)
+              acc += m.planeTerms[e].weight * A[m.planeTerms[e].offset];
+          }
+          dst[c] = acc;
+        }
+      }
+    });
+  }
+  if (!m.outside.empty()) m.relightOutside(m.padded, stride, Cl, out);
+}
+
+}  // namespace vitrail

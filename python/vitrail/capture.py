@@ -1,0 +1,149 @@
+"""Captures on disk: image files, capture manifests and HDR brackets (``vitrail.load_manifest``).
+
+A capture manifest (TOML or JSON, ``docs/capture_manifest.md``) lists the observation /
+illumination pairs of an acquisition, each one image file or an exposure bracket, with the
+geometry and the colour spaces. ``load_manifest`` reads and checks it; its ``observations`` and
+``illuminations`` are :class:`FileStackSource` stacks that read frames region by region,
+merging brackets and converting into the working colour space on the fly.
+
+>>> m = vitrail.load_manifest("capture.toml")                        # doctest: +SKIP
+>>> Y, L = m.observations.read_all(), m.illuminations.read_all()      # doctest: +SKIP
+>>> ltm = vitrail.recover_banded(Y, L, m.geometry)                   # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import os
+from typing import List, Optional, Sequence, Tuple
+
+from . import _vitrail
+
+FileStackSource = _vitrail.FileStackSource
+read_image = _vitrail.read_image
+write_image = _vitrail.write_image
+image_info = _vitrail.image_info
+write_preview = _vitrail.write_preview
+merge_brackets = _vitrail.merge_brackets
+
+
+class Manifest:
+    """A loaded capture manifest: geometry, working colour space, pairs and their stack sources.
+
+    Attributes
+    ----------
+    path, folder : str
+        The manifest file and the folder its relative paths resolve against.
+    working_space : str
+        The OCIO colour space every frame is converted into (recorded in recovered LTMs).
+    geometry : BandGeometry
+    pairs : list of dict
+        Every pair (``index``, ``observation``, ``illumination``, ``skip``), files absolute.
+    frames : int
+        Pairs not skipped: the frames of ``observations`` / ``illuminations``.
+    skipped : list of (index, reason)
+    """
+
+    def __init__(self, native, config=None):
+        self._native = native
+        self._config = config
+        self._sources = {}
+
+    # -- what the file says ----------------------------------------------------------------
+    path = property(lambda self: self._native.path)
+    folder = property(lambda self: self._native.folder)
+    working_space = property(lambda self: self._native.working_space)
+    geometry = property(lambda self: self._native.geometry)
+    pairs = property(lambda self: self._native.pairs)
+    frames = property(lambda self: self._native.frames)
+    skipped = property(lambda self: self._native.skipped)
+
+    def __len__(self) -> int:
+        return self.frames
+
+    def __repr__(self) -> str:
+        return repr(self._native).replace("vitrail.Manifest", "vitrail.Manifest")
+
+    # -- the images -----------------------------------------------------------------------
+    def source(self, side: str) -> FileStackSource:
+        """The :class:`FileStackSource` of ``side`` ('observations' or 'illuminations'), built once."""
+        if side not in self._sources:
+            self._sources[side] = self._native.source(side, self._config)
+        return self._sources[side]
+
+    @property
+    def observations(self) -> FileStackSource:
+        """Observation frames ``(P, H_c, W_c, C)`` in the working space, read on demand."""
+        return self.source("observations")
+
+    @property
+    def illuminations(self) -> FileStackSource:
+        """Illumination frames ``(P, H_l, W_l, C or 1)`` in the working space, read on demand."""
+        return self.source("illuminations")
+
+    def read_stacks(self, threads: int = 0, progress=None):
+        """Both stacks in memory: ``(Y, L)`` as float32 ``(P, H, W, C)`` arrays.
+
+        ``progress(fraction)`` follows the observations then the illuminations (each half).
+        """
+        obs, ill = self.observations, self.illuminations
+        if progress is None:
+            return obs.read_all(threads=threads), ill.read_all(threads=threads)
+        Y = obs.read_all(threads=threads, progress=lambda f: progress(0.5 * f))
+        L = ill.read_all(threads=threads, progress=lambda f: progress(0.5 + 0.5 * f))
+        return Y, L
+
+    # -- checks and saving ----------------------------------------------------------------
+    def check(self) -> List[str]:
+        """Every problem found reading all the files' headers, one message each; ``[]`` if usable."""
+        return self._native.check(self._config)
+
+    def save(self, path) -> None:
+        """Writes the manifest as TOML (.toml) or JSON (.json), paths relative to its folder."""
+        self._native.save(os.fspath(path))
+
+
+def load_manifest(path, *, check: bool = True, config=None) -> Manifest:
+    """Reads a capture manifest (TOML or JSON) and checks it.
+
+    Parameters
+    ----------
+    path : str or PathLike
+    check : bool
+        Also read every file's header (existence, sizes against the geometry, channels, exposure
+        data). ``False`` checks only the manifest itself; :meth:`Manifest.check` lists the rest.
+    config : ColorConfig, optional
+        The OCIO config naming the colour spaces (default: the config in effect).
+
+    Raises
+    ------
+    OSError
+        The manifest cannot be read.
+    vitrail.FormatError
+        Every problem found, one per line, each naming the entry and the file.
+    """
+    return Manifest(_vitrail._load_manifest(os.fspath(path), check=check, config=config), config)
+
+
+def init_manifest(folder, *, observations: str = "obs_*", illuminations: str = "light_*", out=None,
+                  working_space: Optional[str] = None, observation_colorspace: Optional[str] = None,
+                  illumination_colorspace: Optional[str] = None, window: int = 9, bracket: int = 0,
+                  ev: Optional[Sequence[float]] = None, config=None) -> Manifest:
+    """A manifest for the images of ``folder`` named by glob patterns, paired in natural order.
+
+    Sizes come from the first files' headers; colour spaces default to the OCIO config's file rules
+    (EXR/HDR scene-linear, PNG/JPEG sRGB). With ``bracket=N`` every N consecutive observation files
+    form one exposure bracket, exposures from ``ev`` (N stops values) or else each file's EXIF.
+    With ``out`` (a .toml or .json path) the manifest is written there and loaded back (so the
+    result is exactly what the file says), else it is returned unsaved.
+    """
+    native = _vitrail._manifest_for_folder(
+        os.fspath(folder), observations, illuminations, working_space or "", observation_colorspace or "",
+        illumination_colorspace or "", int(window), bracket=int(bracket), ev=[float(e) for e in (ev or [])],
+        config=config)
+    if out is None:
+        return Manifest(native, config)
+    native.save(os.fspath(out))
+    return load_manifest(out, config=config)
+
+
+__all__ = ["FileStackSource", "Manifest", "image_info", "init_manifest", "load_manifest", "merge_brackets",
+           "read_image", "write_image", "write_preview"]

@@ -1,0 +1,59 @@
+"""Tiled, out-of-core recovery with resume (``vitrail.recover_tiled``)."""
+from __future__ import annotations
+
+import warnings as _warnings
+
+from . import _vitrail
+
+StackSource = _vitrail.StackSource
+tile_geometry = _vitrail.tile_geometry
+
+
+def recover_tiled(observations, illuminations, geometry, output, *, method: str = "banded",
+                  dictionary=None, tile: int = 256, resume: bool = True, progress=None,
+                  scratch: str | None = None, threads: int = 0, compression: str = "zip",
+                  **method_options) -> dict:
+    """Recover an LTM tile by tile into the file ``output``, reading only what each tile needs.
+
+    Parameters
+    ----------
+    observations, illuminations : StackSource, array (P, H, W, C), or an object with
+        ``frames``, ``size`` ((width, height)), ``channels`` and
+        ``read(frame, x, y, width, height) -> (height, width, C)`` (``describe(frame)`` optional).
+    geometry : BandGeometry
+    output : str
+        The LTM file (OpenEXR) to write; it appears atomically when every tile is done.
+    method : "banded" (eq. 7) or "sparse" (eqs. 10-12, needs ``dictionary``)
+    tile : int
+        Tile edge in camera pixels. Peak memory grows with tile² x P, not with the camera.
+    resume : bool
+        Reuse the finished tiles of an interrupted run of the same job kept in
+        ``scratch`` (default ``output + ".partial"``); a scratch directory of another job is
+        refused. False discards it and starts over.
+    progress : callable(fraction) -> bool | None
+        Return False (or Ctrl-C) to cancel: ``vitrail.Cancelled`` is raised, finished tiles stay.
+    **method_options
+        Those of ``recover_banded`` (tolerance, warm_start) or ``recover_sparse`` (mu, shift,
+        shift_mode, coupled, mu_scale, tolerance, warm_start, prune, prune_significance,
+        prune_max_rss_increase, max_terms, weight_bits).
+
+    Returns
+    -------
+    dict
+        ``path``, ``tiles``, ``tiles_computed``, ``tiles_reused``, ``tiles_corrupt`` (scratch
+        tiles that failed their checksum and were redone), for ``mu="auto"`` the first pass's
+        counts and ``rows_capped``, and ``metadata`` (the file's, plus the counts).
+    """
+    report = _vitrail.recover_tiled(observations, illuminations, geometry, str(output), method=method,
+                                    dictionary=dictionary, tile=tile, resume=resume,
+                                    scratch="" if scratch is None else str(scratch), threads=threads,
+                                    progress=progress, compression=compression, **method_options)
+    text = report["metadata"].get("warning")
+    if text:
+        from . import VitrailWarning
+        for line in str(text).splitlines():
+            _warnings.warn(line, VitrailWarning, stacklevel=2)
+    return report
+
+
+__all__ = ["StackSource", "recover_tiled", "tile_geometry"]

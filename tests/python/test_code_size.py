@@ -1,0 +1,199 @@
+"""Compact coded LTMs (recovery/code_pruning.h): backward elimination against the data with an
+NNLS refit, weight rounding, and the size report against the float32 band."""
+import os
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+import vitrail
+import vitrail.simulate as sim
+
+
+@pytest.fixture(scope="module")
+def case():
+    g = vitrail.BandGeometry(camera_size=(24, 24), light_size=(12, 12), window=9)
+    sample = sim.glass(g, channels=3, material="heterogeneous", seed=1)
+    target = sim.glass(g, channels=3, material="heterogeneous", seed=2)
+    D = vitrail.learn_dictionary(sample.ltm, atoms=48, shift=1, epsilon=0.02, seed=0, epochs=4)
+    L = sim.patterns("gaussian", 60, light_size=g.light_size, channels=1, seed=3)
+    Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
+    full = vitrail.recover_sparse(Y, L, g, D, prune=False)
+    return g, target, D, L, Y, full
+
+
+def natural_lights(size, count, seed):
+    """Smooth, positive, coloured light fields (natural-like, not the acquisition's patterns)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:size, 0:size] / size
+    out = np.zeros((count, size, size, 3))
+    for i in range(count):
+        for _ in range(5):
+            cx, cy, s = rng.random(), rng.random(), 0.1 + 0.4 * rng.random()
+            out[i] += rng.random(3) * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * s * s))[..., None]
+        out[i] += 0.3 * rng.random(3)
+    return out.astype(np.float32)
+
+
+def row_design(ltm, L, x, y, terms):
+    """B (terms x P): each term's shifted atom times the window's light series (oracle, numpy)."""
+    codes = ltm.codes()
+    atoms, g = codes["atoms"], ltm.geometry
+    w, wd = g.window, atoms.shape[1]
+    off, h = (w - wd) // 2, w // 2
+    ax, ay = g.anchor(x, y)
+    P, Hl, Wl = L.shape[0], L.shape[1], L.shape[2]
+    window = np.zeros((w, w, P))
+    for i in range(w):
+        for j in range(w):
+            u, v = ax - h + j, ay - h + i
+            if 0 <= u < Wl and 0 <= v < Hl:
+                window[i, j] = L[:, v, u, 0]
+    rows = []
+    for k, dx, dy in terms:
+        cells = np.zeros((w, w))
+        cells[off + dy:off + dy + wd, off + dx:off + dx + wd] = atoms[k]
+        rows.append(np.tensordot(cells, window, axes=([0, 1], [0, 1])))
+    return np.array(rows, dtype=np.float64)
+
+
+def row_terms(ltm, r):
+    c = ltm.codes()
+    a, b = int(c["row_start"][r]), int(c["row_start"][r + 1])
+    return list(zip(c["atom"][a:b], c["dx"][a:b], c["dy"][a:b])), c["weight"][a:b].astype(np.float64)
+
+
+def test_kept_weights_are_the_nnls_refit_of_the_kept_support(case):
+    g, target, D, L, Y, full = case
+    pruned = vitrail.prune_codes(full, Y, L, weight_bits=23)
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(12):
+        x, y, c = int(rng.integers(24)), int(rng.integers(24)), int(rng.integers(3))
+        terms, weights = row_terms(pruned, (y * 24 + x) * 3 + c)
+        if not terms:
+            continue
+        B = row_design(pruned, L, x, y, terms)
+        ref, _ = scipy.optimize.nnls(B.T, Y[:, y, x, c].astype(np.float64))
+        np.testing.assert_allclose(weights, ref, rtol=2e-4, atol=1e-6 * ref.max())
+        checked += 1
+    assert checked >= 8
+
+
+def test_fewer_terms_no_relit_psnr_loss_and_a_smaller_file(case, tmp_path):
+    g, target, D, L, Y, full = case
+    compact = vitrail.recover_sparse(Y, L, g, D)  # the default: pruned
+    assert compact.metadata["prune"] == 1 and full.metadata["prune"] == 0
+    assert compact.metadata["mean_terms"] < 0.75 * full.metadata["mean_terms"]
+    assert compact.metadata["pruned_mean_terms_before"] == pytest.approx(full.metadata["mean_terms"])
+    lights = natural_lights(12, 4, seed=5)
+    truth = target.ltm.relight_stack(lights)
+
+    def psnr(ltm):
+        out = ltm.relight_stack(lights)
+        return np.mean([vitrail.psnr(out[i], truth[i]) for i in range(len(lights))])
+
+    assert psnr(compact) >= psnr(full) - 0.5, (psnr(compact), psnr(full))
+    assert vitrail.snr(target.ltm, compact) >= vitrail.snr(target.ltm, full) - 1.0
+    full.save(tmp_path / "full.exr")
+    compact.save(tmp_path / "compact.exr")
+    rf, rc = vitrail.storage_report(tmp_path / "full.exr"), vitrail.storage_report(tmp_path / "compact.exr")
+    assert rc["file_bytes"] < 0.7 * rf["file_bytes"]
+    assert rc["bytes_per_term"] < rf["bytes_per_term"]  # 7-bit mantissas compress
+
+
+def test_storage_report_agrees_with_the_file_and_the_band(case, tmp_path):
+    g, target, D, L, Y, full = case
+    path = tmp_path / "c.exr"
+    full.save(path)
+    r = vitrail.storage_report(path)
+    assert r["file_bytes"] == os.path.getsize(path)
+    assert r["band_bytes"] == full.band().nbytes == 24 * 24 * 3 * 81 * 4
+    assert r["ratio"] == pytest.approx(r["file_bytes"] / r["band_bytes"])
+    assert r["bytes_per_pixel"] == pytest.approx(r["file_bytes"] / 576)
+    assert r["terms"] == len(full.codes()["weight"])
+    assert r["terms_per_row"] == pytest.approx(full.metadata["mean_terms"])
+    assert r["codes_bytes"] + r["dictionary_bytes"] + r["header_bytes"] <= r["file_bytes"]
+    assert "B/pixel" in vitrail.format_storage_report(r)
+    banded = tmp_path / "b.exr"
+    full.decode().save(banded)
+    rb = vitrail.storage_report(banded)
+    assert rb["kind"] == "banded" and "terms" not in rb and rb["band_bytes"] == r["band_bytes"]
+    dict_path = tmp_path / "d.exr"
+    vitrail.save_dictionary_exr(D, str(dict_path))
+    with pytest.raises(ValueError, match="not an LTM"):
+        vitrail.storage_report(dict_path)
+
+
+def test_significance_zero_never_fits_worse_than_the_solver(case):
+    """Refitting the full support by NNLS can only lower each row's residual."""
+    g, target, D, L, Y, full = case
+    refit = vitrail.prune_codes(full, Y, L, significance=0.0, weight_bits=23)
+    assert refit.metadata["mean_terms"] <= full.metadata["mean_terms"]
+    P = Y.shape[0]
+    obs = Y.reshape(P, -1, 3)
+    res_full = ((full.relight_stack(L).reshape(P, -1, 3) - obs) ** 2).sum(axis=0)
+    res_refit = ((refit.relight_stack(L).reshape(P, -1, 3) - obs) ** 2).sum(axis=0)
+    assert (res_refit <= res_full * (1 + 1e-4) + 1e-9).all()
+
+
+def test_max_terms_and_caps_are_honoured(case):
+    g, target, D, L, Y, full = case
+    capped = vitrail.recover_sparse(Y, L, g, D, mu=0.2, max_terms=3)
+    codes = capped.codes()
+    counts = np.diff(codes["row_start"].astype(np.int64))
+    assert counts.max() <= 3
+    starts = codes["row_start"][:-1].astype(np.int64)
+    masses = np.where(counts > 0, np.add.reduceat(codes["weight"].astype(np.float64), np.minimum(starts, len(codes["weight"]) - 1)), 0)
+    assert masses.max() <= 0.2 * (1 + 1e-3)  # the l1 cap of eq. (10) survives the refit
+    assert (codes["weight"] > 0).all()
+
+
+def test_weight_rounding_keeps_the_requested_mantissa(case):
+    g, target, D, L, Y, full = case
+    for bits in (0, 4, 7):
+        r = vitrail.prune_codes_by_weight(full, weight_bits=bits)
+        wt, ref = r.codes()["weight"], full.codes()["weight"]
+        assert len(wt) == len(ref)
+        assert (wt.view(np.uint32) & np.uint32((1 << (23 - bits)) - 1) == 0).all()
+        assert (np.abs(wt / ref - 1) <= 2.0 ** -(bits + 1) * (1 + 1e-6)).all()
+
+
+def test_top_k_by_weight_keeps_the_largest(case):
+    g, target, D, L, Y, full = case
+    top = vitrail.prune_codes_by_weight(full, max_terms=2)
+    for r in range(0, 24 * 24 * 3, 97):
+        _, w_full = row_terms(full, r)
+        _, w_top = row_terms(top, r)
+        assert sorted(w_top, reverse=True) == sorted(w_full, reverse=True)[:2]
+    assert top.metadata["mean_terms"] <= 2
+
+
+def test_missing_frames_are_left_out_not_propagated(case):
+    g, target, D, L, Y, full = case
+    Y2 = Y.copy()
+    Y2[3, 4, 5, 1] = np.nan
+    out = vitrail.prune_codes(full, Y2, L)
+    assert np.isfinite(out.codes()["weight"]).all()
+    assert np.isfinite(out.band()).all()
+
+
+def test_bad_input_names_the_problem(case):
+    g, target, D, L, Y, full = case
+    with pytest.raises(ValueError, match="banded"):
+        vitrail.prune_codes(full.decode(), Y, L)
+    with pytest.raises(ValueError, match="weight_bits"):
+        vitrail.prune_codes(full, Y, L, weight_bits=24)
+    with pytest.raises(ValueError, match="significance"):
+        vitrail.prune_codes(full, Y, L, significance=-1)
+    with pytest.raises(ValueError, match="max_terms"):
+        vitrail.prune_codes_by_weight(full, max_terms=-2)
+    with pytest.raises(ValueError, match="illumination"):
+        vitrail.prune_codes(full, Y, L[:10])
+    with pytest.raises(ValueError, match="channel"):
+        vitrail.prune_codes(full, Y[..., :1], L)
+    with pytest.raises(vitrail.Cancelled):
+        vitrail.prune_codes(full, Y, L, progress=lambda f: False)
+    seen = []
+    vitrail.recover_sparse(Y[:20], L[:20], g, D, progress=seen.append)
+    assert seen and seen[-1] == 1.0 and all(a <= b for a, b in zip(seen, seen[1:]))
