@@ -1,12 +1,14 @@
 """Caches keyed by inputs, so that only what changed is recomputed.
 
-* LTM files: by absolute path, size and modification time (an edited file is reloaded).
+* LTM files and their level-of-detail pyramids: by absolute path, size and modification time
+  (an edited file is reloaded and its pyramid rebuilt).
 * Environments (HDRI files, their box-filtered levels) and panoramas of procedural worlds: by
   file version, or by the evaluated world's fingerprint, size and samples.
 * Light planes: by the environment's key and the lookup's inputs (window matrix, field of view,
   samples, Mapping transform).
-* Relit images: by the LTM's key, a hash of the light plane's bytes and the output settings —
-  so a frame whose sky did not change (a static world, an unchanged window) costs a hash.
+* Relit images: by the LTM's key, a hash of the light plane's bytes, the pyramid level and the
+  colour settings — so a frame whose sky did not change (a static world, an unchanged window)
+  costs a hash, and a camera move re-relights only when it changes the level.
 
 Everything is in memory and bounded (least recently used entries go first); ``clear()`` empties
 it all (unregistration, file load).
@@ -74,8 +76,31 @@ def file_key(path: str) -> Tuple[str, int, int]:
     return p, int(st.st_size), int(st.st_mtime_ns)
 
 
+class LoadedLtm:
+    """An LTM file as the node uses it: its level-of-detail pyramid (``vitrail.lod_pyramid``,
+    level 0 the file's LTM; built once per version of the file) and each level's transmittance
+    (the level relit by a white sky, averaged over channels: its rows' masses)."""
+
+    def __init__(self, ltm):
+        import vitrail
+
+        # The pyramid holds its own copy of level 0: keep only the pyramid (the file's Ltm is dropped).
+        self.pyramid = vitrail.lod_pyramid(ltm)
+        self.ltm = self.pyramid.level(0)
+        self.alphas = []
+        for k in range(len(self.pyramid)):
+            w_l, h_l = self.pyramid.level(k).geometry.light_size
+            white = np.ones((h_l, w_l, 1), np.float32)
+            self.alphas.append(np.ascontiguousarray(self.pyramid.relight(white, k).mean(axis=-1), dtype=np.float32))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of every level's coefficients (``LodPyramid.nbytes``)."""
+        return int(self.pyramid.nbytes)
+
+
 def load_ltm(path: str):
-    """The LTM in ``path``, loaded once per version of the file; ``(key, ltm)``.
+    """The LTM in ``path`` with its pyramid, loaded once per version of the file; ``(key, LoadedLtm)``.
 
     Raises FileNotFoundError for a missing file, vitrail.FormatError / OSError for a bad one and
     TypeError for a dictionary file.
@@ -88,9 +113,7 @@ def load_ltm(path: str):
         obj = vitrail.load(key[0])
         if not isinstance(obj, vitrail.Ltm):
             raise TypeError(f"{key[0]}: a {type(obj).__name__} file, not a light transport matrix")
-        white = np.ones((obj.geometry.light_size[1], obj.geometry.light_size[0], 1), np.float32)
-        transmittance = obj.relight(white).mean(axis=-1)  # row masses: the window's alpha
-        return obj, np.ascontiguousarray(transmittance, dtype=np.float32)
+        return LoadedLtm(obj)
 
     return key, ltms.get(key, _load)
 

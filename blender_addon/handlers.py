@@ -7,7 +7,9 @@
 * ``render_pre`` — just before a render: catches edits made since the last update.
 * ``load_post`` — a file was opened: caches are dropped (they describe another file) and every
   node is relit (the relit images are generated datablocks, not saved pixels).
-* ``depsgraph_update_post`` — an edit to the World or to a window object in the viewport.
+* ``depsgraph_update_post`` — an edit to the World, a window object, the camera (object or lens)
+  or the scene (active camera, render resolution) in the viewport; the camera and the resolution
+  set an automatic level of detail.
 
 All are ``@persistent`` (they survive loading files) and re-entrancy safe: a panorama render
 of a procedural world changes frames in its temporary scene, which calls these handlers again.
@@ -84,7 +86,9 @@ def on_depsgraph_update_post(scene, depsgraph=None):
         if isinstance(ident, bpy.types.World):
             relevant = True
         elif isinstance(ident, bpy.types.Object) and update.is_updated_transform:
-            relevant = True
+            relevant = True  # a window (its sky) or the camera (the level of detail) moved
+        elif isinstance(ident, (bpy.types.Camera, bpy.types.Scene)):
+            relevant = True  # lens, active camera or render resolution: the footprint may have changed
         elif isinstance(ident, bpy.types.NodeTree) and not ident.name.startswith(node_mod.TREE_PREFIX):
             relevant = True
         if relevant:

@@ -7,6 +7,10 @@ scene's working space, Alpha its transmittance (the mean over channels of each L
 i.e. the window relit by a white sky, 0 on lead came). The image is an ordinary image texture,
 so Cycles and EEVEE show the same thing, and the render never depends on Python at sample time.
 
+The node relights one level of the LTM's level-of-detail pyramid (``lod``): in automatic mode the
+level follows the window's footprint on the scene camera's image, so a distant window is relit,
+stored and sampled at a fraction of the full size; in manual mode the level is chosen by hand.
+
 Errors (missing file, wrong format, no world...) never raise out of the node: they are shown
 in its UI (``status``) and the image is set transparent black, so renders still complete.
 """
@@ -23,7 +27,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 from bpy.types import ShaderNodeCustomGroup
 
-from . import cache, colour, sky
+from . import cache, colour, lod, sky
 
 NODE_IDNAME = "ShaderNodeVitrailWindow"
 IMAGE_NODE = "Relit"
@@ -77,8 +81,17 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
                                  description="Horizontal angle of sky the light plane spans behind the window")
     exposure: FloatProperty(name="Exposure", default=0.0, soft_min=-10.0, soft_max=10.0, update=_on_edit,
                             description="Stops applied to the sky before relighting")
-    level_of_detail: IntProperty(name="Level of Detail", default=0, min=0, max=8, update=_on_edit,
-                                 description="Output resolution: the LTM's camera size divided by 2^level (box filter)")
+    lod_mode: EnumProperty(
+        name="Level of Detail", update=_on_edit, default="AUTO",
+        items=[("AUTO", "Automatic", "The level follows the window's footprint on the scene camera's image at the "
+                                     "render resolution: 2^level LTM pixels per screen pixel, like a mipmap"),
+               ("MANUAL", "Manual", "The level chosen below, wherever the camera is")])
+    level_of_detail: IntProperty(name="Level", default=0, min=0, max=11, update=_on_edit,
+                                 description="Manual level of the LTM's pyramid: camera and light sizes / 2^level "
+                                             "(the coarsest level if the pyramid has fewer)")
+    lod_bias: FloatProperty(name="LOD Bias", default=0.0, soft_min=-2.0, soft_max=2.0, update=_on_edit,
+                            description="Added to log2(LTM pixels per screen pixel) before rounding down (automatic "
+                                        "mode): negative keeps more detail, positive saves more time and memory")
     sky_samples: IntProperty(name="Sky Samples", default=3, min=1, max=16, update=_on_edit,
                              description="Directions per light pixel, per axis, averaged over its footprint")
     render_samples: IntProperty(name="Panorama Samples", default=16, min=1, max=4096, update=_on_edit,
@@ -91,6 +104,11 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
     ltm_color_space: EnumProperty(name="LTM Space", items=_color_space_items, update=_on_edit)
 
     uid: StringProperty(options={"HIDDEN"})
+    # What the last relight chose and measured (shown in the UI; read by scripts and tests).
+    # lod_footprint is -1 when it could not be measured (no camera...).
+    lod_level: IntProperty(name="Level Used", default=0, options={"HIDDEN"})
+    lod_footprint: FloatProperty(name="Footprint", default=-1.0, options={"HIDDEN"},
+                                 description="Screen pixels per LTM camera pixel (the smaller over both axes)")
     status: StringProperty(name="Status", default="No LTM file")
     status_level: EnumProperty(items=[("INFO", "Info", ""), ("OK", "OK", ""), ("WARNING", "Warning", ""),
                                       ("ERROR", "Error", "")], default="INFO")
@@ -139,7 +157,10 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
         layout.prop(self, "window_object")
         layout.prop(self, "field_of_view")
         layout.prop(self, "exposure")
-        layout.prop(self, "level_of_detail")
+        row = layout.row(align=True)
+        row.prop(self, "lod_mode", text="")
+        if self.lod_mode == "MANUAL":
+            row.prop(self, "level_of_detail")
         layout.prop(self, "color_handling")
         if self.color_handling == "OVERRIDE":
             layout.prop(self, "ltm_color_space", text="")
@@ -147,6 +168,7 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
 
     def draw_buttons_ext(self, context, layout):
         self.draw_buttons(context, layout)
+        layout.prop(self, "lod_bias")
         layout.prop(self, "sky_samples")
         layout.prop(self, "render_samples")
 
@@ -335,19 +357,6 @@ def sky_light(node, scene, depsgraph, light_size, matrix) -> Tuple[np.ndarray, s
     return light, f"World '{world.name}' (Cycles panorama {width}x{width // 2})"
 
 
-def downsample(image: np.ndarray, level: int) -> np.ndarray:
-    """Box filter by 2^level on both axes (edge blocks average the pixels they hold)."""
-    if level <= 0:
-        return image
-    f = 1 << level
-    h, w = image.shape[:2]
-    rows = np.arange(0, h, f)
-    cols = np.arange(0, w, f)
-    sums = np.add.reduceat(np.add.reduceat(image, rows, axis=0), cols, axis=1)
-    counts = np.add.reduceat(np.add.reduceat(np.ones((h, w, 1), np.float32), rows, axis=0), cols, axis=1)
-    return np.ascontiguousarray(sums / counts, dtype=np.float32)
-
-
 def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
     """(RGBA (H, W, 4) row 0 at the top, its cache key, a status line) for a node; raises on error."""
     if not node.filepath:
@@ -355,11 +364,14 @@ def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
     path = bpy.path.abspath(node.filepath)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"LTM file not found: {path}")
-    ltm_key, (ltm, alpha) = cache.load_ltm(path)
+    ltm_key, loaded = cache.load_ltm(path)
+    ltm = loaded.ltm
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
     obj, note = window_object(node, scene)
-    matrix = np.array(obj.evaluated_get(depsgraph).matrix_world) if obj is not None else np.eye(4)
+    obj_eval = obj.evaluated_get(depsgraph) if obj is not None else None
+    matrix = np.array(obj_eval.matrix_world) if obj_eval is not None else np.eye(4)
+    choice = lod.choose(node, scene, depsgraph, obj_eval, loaded.pyramid)
     g = ltm.geometry
     light, what = sky_light(node, scene, depsgraph, g.light_size, matrix)
     ws = colour.working_space()
@@ -369,20 +381,33 @@ def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
         ltm_cs = colour.ltm_space(ltm, node.ltm_color_space if node.color_handling == "OVERRIDE" else "")
     light = light * np.float32(2.0 ** node.exposure)
     l_in = colour.light_for_ltm(light, ltm.channels, ws, ltm_cs)
-    level = int(node.level_of_detail)
+    level = choice.level
+    # The camera is not in the key: moving it re-relights only when it changes the level.
     key = (ltm_key, cache.array_key(l_in), level, ws, ltm_cs)
 
     def _relight():
-        rgb = colour.relit_for_blender(ltm.relight(l_in), ltm_cs, ws)
-        rgba = np.concatenate([rgb, alpha[..., None]], axis=-1)
-        return downsample(np.ascontiguousarray(rgba, dtype=np.float32), level)
+        # Level k: the coarsened LTM relit from the light plane pooled to its light size.
+        rgb = colour.relit_for_blender(loaded.pyramid.relight(l_in, level), ltm_cs, ws)
+        rgba = np.concatenate([rgb, loaded.alphas[level][..., None]], axis=-1)
+        return np.ascontiguousarray(rgba, dtype=np.float32)
 
     rgba = cache.relit.get(key, _relight)
+    _set_lod_state(node, choice)
     w_c, h_c = g.camera_size
-    status = f"{w_c}x{h_c} from {g.light_size[0]}x{g.light_size[1]} light, {ltm.kind}, {ltm_cs}\nsky: {what}"
+    status = (f"{w_c}x{h_c} from {g.light_size[0]}x{g.light_size[1]} light, {ltm.kind}, {ltm_cs}\nsky: {what}"
+              f"\n{choice.how}")
     if note:
         status += "\n" + note
     return rgba, key, status
+
+
+def _set_lod_state(node, choice) -> None:
+    # Written only when changed: each write is a depsgraph update of the material's tree.
+    footprint = -1.0 if choice.footprint is None else float(choice.footprint)
+    if node.lod_level != choice.level:
+        node.lod_level = choice.level
+    if not math.isclose(node.lod_footprint, footprint, rel_tol=1e-6):
+        node.lod_footprint = footprint
 
 
 def write_image(node, rgba: np.ndarray) -> None:

@@ -38,6 +38,7 @@ def main():
     scene = scenes.empty_scene()
     world, mapping = scenes.env_world(scene, scenes.hdri("forest"))
     _obj, _mat, vw = scenes.window(scene)
+    vw.lod_mode = "MANUAL"  # level 0 (this view would pick level 2): bench/bench_lod_node.py times the others
     vw.filepath = path
     scenes.camera(scene, location=(0, -5, 1), rotation=(math.pi / 2, 0, 0), lens_type="ORTHO", ortho_scale=4,
                   size=(64, 64))

@@ -33,7 +33,7 @@ def test_zip_layout_and_manifest(extension_zip):
     with zipfile.ZipFile(extension_zip) as z:
         names = set(z.namelist())
         manifest = tomllib.loads(z.read("blender_manifest.toml").decode())
-        assert {"__init__.py", "node.py", "sky.py", "cache.py", "handlers.py", "operators.py", "colour.py"} <= names
+        assert {"__init__.py", "node.py", "sky.py", "cache.py", "handlers.py", "operators.py", "colour.py", "lod.py"} <= names
         assert manifest["type"] == "add-on" and manifest["id"] == "vitrail"
         assert manifest["blender_version_min"] == "4.2.0" and "files" in manifest["permissions"]
         (wheel,) = manifest["wheels"]

@@ -72,16 +72,30 @@ def test_grey_ltm_sees_the_mean_of_the_sky(scene, tmp_path):
         np.testing.assert_allclose(got[..., c], expected, rtol=1e-5, atol=1e-7)
 
 
-def test_level_of_detail_box_filters_the_image(scene, ltm_file):
-    path, _ltm = ltm_file
+def test_manual_level_relights_the_pyramid_level(scene, ltm_file):
+    """Level k is the coarsened LTM relit from the light pooled to its size (not a shrunk full
+    render): the library's own route, ltm.level(k) and pool_light, is the oracle."""
+    import vitrail
+
+    path, ltm = ltm_file
     scenes.env_world(scene, scenes.hdri("city"))
-    _obj, _mat, vw = scenes.window(scene)
+    obj, _mat, vw = scenes.window(scene)
     vw.filepath = path
     full = node_mod.read_image(vw)
-    vw.level_of_detail = 2
+    assert full.shape == (32, 32, 4) and vw.lod_level == 0  # no camera: level 0
+    vw.lod_mode = "MANUAL"
+    vw.level_of_detail = 1
     small = node_mod.read_image(vw)
-    assert small.shape == (8, 8, 4)
-    np.testing.assert_allclose(small, full.reshape(8, 4, 8, 4, 4).mean(axis=(1, 3)), rtol=1e-5, atol=1e-7)
+    assert small.shape == (16, 16, 4) and vw.lod_level == 1 and "level 1 of 2 (16x16), manual" in vw.status
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    light, _ = node_mod.sky_light(vw, scene, depsgraph, ltm.geometry.light_size, np.array(obj.matrix_world))
+    expected = ltm.level(1).relight(vitrail.pool_light(light, 1))
+    np.testing.assert_allclose(small[..., :3], expected, rtol=1e-5, atol=1e-7)
+    # Pooling keeps each row's mass: alpha is the box-filtered full-resolution alpha.
+    np.testing.assert_allclose(small[..., 3], full[..., 3].reshape(16, 2, 16, 2).mean(axis=(1, 3)), atol=1e-6)
+    # Beyond the pyramid (32x32 stops at 16x16): the coarsest level, and the status says so.
+    vw.level_of_detail = 3
+    assert node_mod.read_image(vw).shape == (16, 16, 4) and "asked 3; the pyramid has 2" in vw.status
 
 
 def test_acescg_working_space_converts_to_and_from_the_ltm_space(scene, ltm_file):
