@@ -159,7 +159,8 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
          const std::string& method, py::object dictionary, int tile, bool resume, const std::string& scratch,
          int threads, py::object progress, double tolerance, bool warmStart, py::object mu, int shift,
          const std::string& shiftMode, bool coupled, double muScale, bool prune, double pruneSignificance,
-         double pruneMaxRssIncrease, int maxTerms, int weightBits, const std::string& compression) {
+         double pruneMaxRssIncrease, int maxTerms, int weightBits, const std::string& compression, const std::string& colorSpace,
+         const std::string& units) {
         SourceArg ys = toSource(observations, "recover_tiled: observations");
         SourceArg ls = toSource(illuminations, "recover_tiled: illuminations");
         TiledRecoveryOptions opt;
@@ -202,6 +203,8 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
         else if (compression == "rle") opt.file.compression = ExrCompression::Rle;
         else if (compression == "none") opt.file.compression = ExrCompression::None;
         else throw py::value_error("recover_tiled: compression must be zip, zips, piz, rle or none, got '" + compression + "'");
+        opt.file.colorSpace = colorSpace;
+        opt.file.units = units;
         PyProgress cb(progress);
         opt.progress = cb.get();
         const TiledRecoveryResult r =
@@ -227,7 +230,7 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = CodePruningOptions{}.weightBits,
-      py::arg("compression") = "zip",
+      py::arg("compression") = "zip", py::arg("color_space") = "", py::arg("units") = "",
       R"doc(Tiled, out-of-core recovery into an LTM file, resumable (see vitrail.recover_tiled).)doc");
 }
 

@@ -401,8 +401,7 @@ def _recover_tiled(inputs: _Inputs, g, D, options: dict, args):
     if not os.path.isdir(parent):
         raise CliError(f"{args.out}: output folder {parent} does not exist", EXIT_FAILURE)
     extra = dict(options)
-    doc = getattr(vitrail._vitrail.recover_tiled, "__doc__", "") or ""
-    if inputs.color_space and "color_space" in doc:
+    if inputs.color_space:
         extra["color_space"] = inputs.color_space
     with _Progress("recover", not args.quiet) as bar, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

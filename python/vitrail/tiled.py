@@ -12,7 +12,7 @@ tile_geometry = _vitrail.tile_geometry
 def recover_tiled(observations, illuminations, geometry, output, *, method: str = "banded",
                   dictionary=None, tile: int = 256, resume: bool = True, progress=None,
                   scratch: str | None = None, threads: int = 0, compression: str = "zip",
-                  **method_options) -> dict:
+                  color_space: str = "", units: str = "", **method_options) -> dict:
     """Recover an LTM tile by tile into the file ``output``, reading only what each tile needs.
 
     Parameters
@@ -30,6 +30,11 @@ def recover_tiled(observations, illuminations, geometry, output, *, method: str 
         Reuse the finished tiles of an interrupted run of the same job kept in
         ``scratch`` (default ``output + ".partial"``); a scratch directory of another job is
         refused. False discards it and starts over.
+    color_space : str
+        OCIO name of the space the inputs were converted into (recorded in the file; empty:
+        "Linear Rec.709"). A capture manifest's working space, for instance.
+    units : str
+        What the weights measure (recorded in the file; empty: "relative transmittance").
     progress : callable(fraction) -> bool | None
         Return False (or Ctrl-C) to cancel: ``vitrail.Cancelled`` is raised, finished tiles stay.
     **method_options
@@ -47,7 +52,8 @@ def recover_tiled(observations, illuminations, geometry, output, *, method: str 
     report = _vitrail.recover_tiled(observations, illuminations, geometry, str(output), method=method,
                                     dictionary=dictionary, tile=tile, resume=resume,
                                     scratch="" if scratch is None else str(scratch), threads=threads,
-                                    progress=progress, compression=compression, **method_options)
+                                    progress=progress, compression=compression, color_space=color_space,
+                                    units=units, **method_options)
     text = report["metadata"].get("warning")
     if text:
         from . import VitrailWarning

@@ -111,6 +111,10 @@ def test_working_space_is_recorded_and_applied(shoot, tmp_path, capsys):
     M = vitrail.convert_colorspace(np.eye(3, dtype=np.float32), "Linear Rec.709", "Linear Rec.2020").T
     expect = np.einsum("rc,yxcij->yxrij", M, truth.band())
     assert band_snr(expect, vitrail.load(str(tmp_path / "w.exr")).band()) > 25
+    # The tiled, out-of-core path records the same working space.
+    r = in_process(capsys, "recover", "--manifest", tmp_path / "c.json", "-o", tmp_path / "wt.exr", "--tile", "8", "-q")
+    assert r.returncode == 0, r.stderr
+    assert vitrail.inspect(str(tmp_path / "wt.exr"))["color_space"] == "Linear Rec.2020"
 
 
 def test_bracketed_png_capture(shoot, tmp_path, capsys):
