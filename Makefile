@@ -11,7 +11,9 @@ bootstrap:
 
 build: bootstrap
 
-demo: bootstrap
+# The demo needs only the Python module: the test binaries are built by `make test`.
+demo:
+	@VITRAIL_BUILD_TARGET=_vitrail scripts/bootstrap.sh
 	$(PY) examples/cathedral_demo.py --out $(OUT)
 
 slab-demo: bootstrap

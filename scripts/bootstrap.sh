@@ -64,8 +64,9 @@ if [ ! -f "$BUILD_DIR/build.ninja" ]; then
   cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release \
     -DPython_EXECUTABLE="$ROOT/$VENV/bin/python" ${VITRAIL_CMAKE_ARGS:-} >/dev/null
 fi
-say "building $BUILD_DIR"
-cmake --build "$BUILD_DIR" -j "$(nproc)"
+# VITRAIL_BUILD_TARGET narrows the build (make demo needs only the Python module, not the tests).
+say "building $BUILD_DIR${VITRAIL_BUILD_TARGET:+ (target $VITRAIL_BUILD_TARGET)}"
+cmake --build "$BUILD_DIR" -j "$(nproc)" ${VITRAIL_BUILD_TARGET:+--target "$VITRAIL_BUILD_TARGET"}
 
 # 4. Make the developer build importable from the venv (python -c 'import vitrail').
 SITE=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
