@@ -100,11 +100,14 @@ def main(argv=None):
     print(f"  ratio                  : {ours_rate / scipy_rate:12.1f} x   ({ours_rate / scipy_solve_rate:.1f} x against solve-only)")
     print(f"  objective (squared residual) vs scipy: median relative excess {np.median(excess):+.2e},"
           f" max {np.max(excess):+.2e}; ours worse by >1e-4 on {worse}/{args.samples}")
+    print(f"  solver status: {md['solver_failures']} of {md['solves']} solves above the KKT tolerance"
+          f" (max relative KKT violation {md['max_kkt_violation']:.2e}); {md['fallbacks']} fallbacks")
     print(f"  SNR of T: {vitrail.snr(truth, ltm):.2f} dB")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"ours_rate": ours_rate, "scipy_rate": scipy_rate, "scipy_solve_rate": scipy_solve_rate,
                        "ratio": ours_rate / scipy_rate, "median_excess": float(np.median(excess)),
+                       "solver_failures": md["solver_failures"], "max_kkt_violation": md["max_kkt_violation"],
                        "max_excess": float(np.max(excess))}, f, indent=2)
     return 0
 

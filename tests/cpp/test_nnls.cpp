@@ -13,6 +13,7 @@
 
 #include "vitrail/model/error.h"
 #include "vitrail/solvers/nnls.h"
+#include "alloc_counter.h"
 
 using namespace vitrail;
 using Eigen::MatrixXd;
@@ -20,8 +21,9 @@ using Eigen::VectorXd;
 
 namespace {
 
-// Stated tolerance of the KKT checks, relative to s = max(|b|_inf, max_i G_ii |x|_inf).
-constexpr double kKktTol = 1e-8;
+// Stated tolerance of the KKT checks, relative to s = max(|b|_inf, max_i G_ii |x|_inf): the
+// solver's default, which Success promises (nnls.h).
+constexpr double kKktTol = 1e-10;
 
 MatrixXd gaussian(int rows, int cols, std::mt19937_64& rng) {
   std::normal_distribution<double> n(0.0, 1.0);
@@ -407,6 +409,107 @@ TEST(NnlsSolver, CopiesAreIndependent) {
   EXPECT_EQ(x, ref);
 }
 
+namespace {
+// Non-negative A (P x n) = rank-r non-negative product + eps * uniform: nearly parallel columns,
+// cond(A) ~ 1/eps, as L_n under smooth natural light.
+Problem nearRankDeficient(std::mt19937_64& rng, int P, int n, int rank, double eps, double noise) {
+  std::uniform_real_distribution<double> u(0, 1);
+  MatrixXd B(P, rank), C(rank, n), E(P, n);
+  for (int i = 0; i < B.size(); ++i) B.data()[i] = u(rng);
+  for (int i = 0; i < C.size(); ++i) C.data()[i] = u(rng);
+  for (int i = 0; i < E.size(); ++i) E.data()[i] = u(rng);
+  Problem p;
+  p.A = B * C + eps * E;
+  VectorXd x0 = gaussianVec(n, rng).cwiseMax(0.0);
+  p.y = p.A * x0 + noise * gaussianVec(P, rng);
+  return p;
+}
+}  // namespace
+
+TEST(NnlsSolver, IllConditionedStatusIsHonestAndReachesTolerance) {
+  // cond(A) 1e5..1e8 (cond(G) up to 1e16). The old solver reported Success from Lawson-Hanson
+  // with KKT errors up to ~1e-6 on such problems (excluded "dependent" columns were never
+  // checked) and accepted sweeps 1000x above tolerance; it also gave up on many of them.
+  std::mt19937_64 rng(21);
+  int trials = 0, successes = 0, polished = 0;
+  for (int rank : {1, 2, 3})
+    for (double eps : {1e-5, 1e-6, 1e-7})
+      for (int rep = 0; rep < 8; ++rep) {
+        const Problem p = nearRankDeficient(rng, 60, 20, rank, eps, rep % 2 ? 1.0 : 0.01);
+        NnlsSolver s(p.G());
+        VectorXd x(20);
+        const SolverInfo info = s.solve(p.b(), x);
+        const double kkt = kktViolation(p.G(), p.b(), x);
+        ++trials;
+        successes += info == SolverInfo::Success;
+        polished += s.polished();
+        ASSERT_TRUE(x.allFinite());
+        ASSERT_TRUE((x.array() >= 0).all());
+        EXPECT_NEAR(s.kktViolation(), kkt, 1e-3 * kkt + 1e-15);
+        EXPECT_EQ(info == SolverInfo::Success, kkt <= kKktTol * (1 + 1e-3))
+            << "rank " << rank << " eps " << eps << " status " << toString(info) << " kkt " << kkt;
+      }
+  EXPECT_EQ(successes, trials) << "double precision reaches the tolerance on all of these";
+  EXPECT_GT(polished, 0) << "the family should exercise the polishing stage";
+}
+
+TEST(NnlsSolver, UnreachableToleranceIsReportedWithTheAchievedValue) {
+  // 1e-20 is below the gradient's own rounding (~n eps): no double-precision point meets it.
+  // The old solver called ~1e-15 a Success (it accepted 1e3 x tol + 1e-12).
+  std::mt19937_64 rng(22);
+  const Problem p = makeProblem("nonnegative", rng, 105, 81);
+  for (bool pd : {true, false}) {
+    NnlsSolver ref(p.G());
+    VectorXd xr(81);
+    ASSERT_EQ(ref.solve(p.b(), xr), SolverInfo::Success);
+    NnlsSolver s(p.G());
+    s.setTolerance(1e-20).setPrimalDual(pd);
+    VectorXd x(81);
+    const SolverInfo info = s.solve(p.b(), x);
+    EXPECT_TRUE(info == SolverInfo::NoConvergence || info == SolverInfo::NumericalIssue) << toString(info);
+    const double kkt = kktViolation(p.G(), p.b(), x);
+    EXPECT_GT(kkt, 1e-20);
+    EXPECT_LE(kkt, kKktTol);  // still the best point found, optimal for any practical purpose
+    EXPECT_NEAR(s.kktViolation(), kkt, 1e-3 * kkt + 81 * 1e-16);  // both are rounded gradients
+    EXPECT_TRUE((x.array() >= 0).all());
+    EXPECT_LE(objective(p.A, p.y, x), objective(p.A, p.y, xr) * (1 + 1e-12) + 1e-14 * p.y.squaredNorm());
+  }
+}
+
+TEST(NnlsSolver, SolveAllocatesNothingIncludingThePolish) {
+  if (!vitrail::test::mallocCounterActive()) GTEST_SKIP() << "allocation counting needs glibc without sanitizers";
+  std::mt19937_64 rng(23);
+  const Problem easy = makeProblem("nonnegative", rng, 105, 81);
+  Problem hard;
+  NnlsSolver probe;
+  for (int tries = 0; tries < 200; ++tries) {  // an ill-conditioned problem that needs the polish
+    hard = nearRankDeficient(rng, 60, 20, 1 + tries % 3, tries % 2 ? 1e-5 : 1e-6, tries % 4 < 2 ? 1.0 : 0.01);
+    VectorXd x(20);
+    probe.compute(hard.G()).solve(hard.b(), x);
+    if (probe.polished()) break;
+  }
+  ASSERT_TRUE(probe.polished());
+  NnlsSolver e(easy.G()), h(hard.G()), limited(easy.G());
+  limited.setPrimalDual(false).setMaxIterations(3);
+  const VectorXd be = easy.b(), bh = hard.b();
+  VectorXd xe = VectorXd::Zero(81), xh = VectorXd::Zero(20), xl = VectorXd::Zero(81);
+  long calls;
+  bool hardPolished;
+  {
+    vitrail::test::AllocationCounter counter;
+    e.solve(be, xe);
+    e.solve(be, xe, /*warmStart=*/true);
+    h.solve(bh, xh);
+    hardPolished = h.polished();
+    h.solve(bh, xh, /*warmStart=*/true);
+    limited.solve(be, xl);
+    calls = counter.count();
+  }
+  EXPECT_EQ(calls, 0);
+  EXPECT_TRUE(hardPolished);
+  EXPECT_EQ(limited.info(), SolverInfo::NoConvergence);
+}
+
 TEST(DenseCholesky, InPlaceFactorAndSolveMatchEigen) {
   std::mt19937_64 rng(15);
   for (int k : {1, 2, 5, 17}) {
@@ -468,4 +571,19 @@ TEST(DenseCholesky, ActiveSetAddRemoveMatchesRefactorisation) {
   EXPECT_FALSE(chol.add(3));
   EXPECT_EQ(chol.size(), 1);
   EXPECT_TRUE(chol.add(2));
+  // A nearly dependent column (relative pivot ~1e-12, an ill-conditioned window's) is refused at
+  // the default threshold but admitted at a smaller one, and the factor still solves the
+  // ridged block accurately.
+  MatrixXd B2 = B;
+  B2.col(3) = B.col(1) + 1e-6 * B.col(5).norm() / B.col(7).norm() * B.col(7);
+  const MatrixXd N = B2.transpose() * B2;
+  chol.reset(N.data(), n, n, rho);
+  ASSERT_TRUE(chol.add(1));
+  EXPECT_FALSE(chol.add(3));
+  ASSERT_TRUE(chol.add(3, 1e-14));
+  MatrixXd NF(2, 2);
+  NF << N(1, 1) + rho, N(1, 3), N(3, 1), N(3, 3) + rho;
+  VectorXd r2 = gaussianVec(2, rng), z2 = r2;
+  chol.solve(z2.data());
+  EXPECT_LE((NF * z2 - r2).norm(), 1e-12 * NF.norm() * z2.norm());
 }

@@ -18,7 +18,7 @@ import scipy.optimize
 
 import vitrail
 
-KKT_TOL = 1e-8
+KKT_TOL = 1e-10  # what "success" promises (nnls.h): the default tolerance itself
 OBJ_RTOL = 1e-8
 OBJ_ATOL = 1e-12
 
@@ -103,8 +103,9 @@ def test_nnls_kkt_and_objective_vs_scipy(kind, seed):
     assert report["info"] == "success"
     assert_kkt(A, y, x)
     assert_objective_no_worse(A, y, x)
-    # The report's own KKT measure agrees that the point is optimal.
-    assert report["kkt_violation"] <= 1e-7
+    # The report's own KKT measure agrees with ours.
+    assert report["kkt_violation"] <= KKT_TOL
+    assert report["kkt_violation"] == pytest.approx(kkt_violation(A.T @ A, A.T @ y, x), rel=1e-3, abs=1e-15)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -279,3 +280,67 @@ def test_underdetermined_warm_started_gram_solution_is_basic(seed):
         assert rep["info"] == "success"
         assert np.count_nonzero(x) <= P, (trial, x)
         assert abs(objective(Ln.T, y, x) - objective(Ln.T, y, xc)) <= 1e-12 * (1 + float(y @ y))
+
+
+# ---- honesty of the status on ill-conditioned problems (cond(A) 1e6..1e8, as natural light
+# gives): "success" if and only if the KKT conditions hold to the requested tolerance.
+
+def near_rank_deficient(seed, rank, eps, noise, P=60, n=20):
+    """Non-negative A = (rank-`rank` non-negative product) + eps * uniform noise: columns that
+    are nearly parallel, like L_n's rows under smooth natural light. cond(A) ~ 1/eps."""
+    rng = np.random.default_rng(seed)
+    A = rng.random((P, rank)) @ rng.random((rank, n)) + eps * rng.random((P, n))
+    x0 = np.maximum(rng.standard_normal(n), 0.0)
+    return A, A @ x0 + noise * rng.standard_normal(P)
+
+
+def test_ill_conditioned_success_meets_the_tolerance():
+    # cond(A) = 8e7 (cond(G) ~ 1e16). The old solver returned "success" here with a KKT
+    # violation of 2.0e-8, 200x the tolerance, from its Lawson-Hanson fallback.
+    A, y = near_rank_deficient(37, rank=1, eps=1e-7, noise=1.0)
+    assert np.linalg.cond(A) > 5e7
+    x, report = vitrail.nnls(A, y)
+    v = kkt_violation(A.T @ A, A.T @ y, x)
+    assert report["info"] == "success", report
+    assert v <= KKT_TOL * (1 + 1e-3), f"KKT violation {v:.3e}"
+    assert report["kkt_violation"] == pytest.approx(v, rel=1e-3, abs=1e-15)
+    assert np.all(x >= 0)
+    # Gram form squares the condition number, so parity with scipy (QR on A itself) holds
+    # only to ~eps * cond(A)^2 relative to ||y||^2, not to OBJ_ATOL.
+    assert objective(A, y, x) <= scipy_objective(A, y) + 1e-9 * float(y @ y)
+
+
+def test_ill_conditioned_family_status_is_honest():
+    # 90 problems with cond(A) from 1e5 to 1e8. Before the fix many were "no-convergence" and
+    # some "success" had KKT errors far above tolerance: every status must now match the KKT
+    # check done here, and double precision allows the tolerance on all of them.
+    statuses = []
+    for seed in range(10):
+        for rank in (1, 3, 5):
+            for eps in (1e-5, 1e-6, 1e-7):
+                A, y = near_rank_deficient(seed, rank, eps, noise=1.0 if seed % 2 else 0.01)
+                x, report = vitrail.nnls(A, y)
+                v = kkt_violation(A.T @ A, A.T @ y, x)
+                assert np.all(np.isfinite(x)) and np.all(x >= 0)
+                ok = report["info"] == "success"
+                assert ok == (v <= KKT_TOL * (1 + 1e-3)), (seed, rank, eps, report, v)
+                statuses.append(report["info"])
+    assert statuses.count("success") == len(statuses), {s: statuses.count(s) for s in set(statuses)}
+
+
+@pytest.mark.parametrize("primal_dual", [True, False])
+def test_unreachable_tolerance_is_reported_not_hidden(primal_dual):
+    # A KKT tolerance of 1e-20 is below what the gradient's own rounding allows (~n eps): no
+    # double-precision point meets it. The old solver reported "success" (it accepted 1e3 x tol
+    # plus 1e-12). The status must say no, with the achieved value, on the best point found.
+    A, y = make_problem("nonnegative-light", np.random.default_rng(5))
+    G, b = A.T @ A, A.T @ y
+    x_ref, r_ref = vitrail.nnls_gram(G, b)
+    assert r_ref["info"] == "success"
+    x, report = vitrail.nnls_gram(G, b, tolerance=1e-20, primal_dual=primal_dual)
+    assert report["info"] in ("no-convergence", "numerical-issue")
+    v = kkt_violation(G, b, x)
+    assert report["kkt_violation"] == pytest.approx(v, rel=1e-3, abs=A.shape[1] * 1e-16)  # both rounded
+    assert 1e-20 < v <= KKT_TOL
+    assert np.all(x >= 0)
+    assert objective(A, y, x) <= objective(A, y, x_ref) * (1 + 1e-12) + OBJ_ATOL * float(y @ y)

@@ -23,6 +23,7 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
   free_.assign(n, 0);
   newFree_.assign(n, 0);
   excluded_.assign(n, 0);
+  full_.resize(n, n);  // sized here so that the first cold solve does not allocate it
   best_.resize(n);
   res_.resize(n);
   acc_.assign(n, 0.0L);
@@ -30,6 +31,7 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
   for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
   ridgeAbs_ = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
   fullFactor_ = FullFactor::NotYet;
+  chol_.reset(gram_.data(), n, n, ridgeAbs_);  // sizes the factor's storage (solve() re-points it)
   return *this;
 }
 
@@ -285,7 +287,10 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
     lh = lawsonHanson(b, x);
     if (accept(b, x)) return info_ = SolverInfo::Success;
   }
-  if (lh != SolverInfo::NoConvergence) {
+  // The caller's iteration limit (setMaxIterations) is final; the automatic one may have been
+  // spent on columns that were excluded as dependent, which the polish admits.
+  const bool limitReached = lh == SolverInfo::NoConvergence && maxIterations_ > 0;
+  if (!limitReached) {
     // Polish: the point is feasible but its KKT error is above tolerance (an ill-conditioned
     // free block, or a column Lawson–Hanson had to exclude). Admit nearly dependent columns
     // and refine every free-set solve, then sweep again from the best point (plus the bound
@@ -310,8 +315,7 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
   // Not optimal to tolerance in double precision: hand back the best feasible point seen and
   // say so; kktViolation() reports what was achieved.
   x = best_;
-  return info_ = lh == SolverInfo::NoConvergence || !breakdown_ ? SolverInfo::NoConvergence
-                                                                : SolverInfo::NumericalIssue;
+  return info_ = limitReached || !breakdown_ ? SolverInfo::NoConvergence : SolverInfo::NumericalIssue;
 }
 
 }  // namespace vitrail
