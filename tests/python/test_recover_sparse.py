@@ -136,7 +136,9 @@ def test_joint_translations_beat_averaging_when_well_determined(material):
     sub = vitrail.Ltm.from_band(np.ascontiguousarray(target.ltm.band()[2:14, 2:14]), small)
     L = sim.patterns("gaussian", 100, light_size=(16, 16), channels=1, seed=30)
     Y = sim.observe(sub, L, noise=0.01, seed=31)
-    joint = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="joint")
-    avg = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="average")
+    # prune=False: this compares the solves; the compact codes' refit over the union of the
+    # averaged translations is itself a joint fit (test_code_size.py covers pruning).
+    joint = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="joint", prune=False)
+    avg = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="average", prune=False)
     assert joint.metadata["shift_mode"] == "joint" and avg.metadata["shift_mode"] == "average"
     assert vitrail.snr(sub, joint) > vitrail.snr(sub, avg) + 3

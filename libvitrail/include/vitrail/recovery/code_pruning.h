@@ -40,10 +40,11 @@ namespace vitrail {
 
 struct CodePruningOptions {
   /// Largest RSS increase of one removal, in units of the row's noise variance σ̂²
-  /// (0: only terms the refit itself sets to zero are dropped). Measured (simulated slabs,
-  /// P = 105, 1% noise, K = 256, δ = 0 and 1): 2 halves the terms, 8 leaves 40% of them, and
-  /// relit PSNR under natural light *rises* (+2.6 to +5 dB: the dropped atoms fitted noise)
-  /// while the SNR of T moves by −0.5 to +0.6 dB; 16 starts to cost SNR (−1.3 dB).
+  /// (0: only terms the refit itself sets to zero are dropped). Measured with the defaults
+  /// (simulated slabs, P = 105, 1% noise, K = 256, δ = 0, bench/bench_code_size.py): 48²
+  /// heterogeneous 20.4 → 12.4 terms a row, relit PSNR under natural-like light +0.43 dB, SNR
+  /// of T −0.03 dB; 64² heterogeneous 22.4 → 13.2, +0.76 dB, +0.59 dB; 64² homogeneous
+  /// 7.2 → 4.0, −0.03 dB, +2.5 dB. Past 8 the mass bound below decides.
   double significance = 8.0;
   /// Largest total RSS increase of a row, as a fraction of its full-support RSS.
   double maxRssIncrease = 1.0;
@@ -56,7 +57,7 @@ struct CodePruningOptions {
   int maxTerms = 0;
   /// Mantissa bits kept per weight (round to nearest); 23 keeps float32 weights as they are.
   /// 7 (relative error ≤ 2⁻⁸, far below the 1–3% error of a recovered T) makes the file about
-  /// a third smaller (weights cost ~1.3 instead of ~3.8 bytes a term) for ≤ 0.05 dB.
+  /// 30% smaller (measured: 5.5 → 3.8 bytes a term under ZIP) for ≤ 0.05 dB of relit PSNR.
   int weightBits = 7;
   /// Per row r (as `Ltm::rowIndex`) the l1 cap of its refit (+∞ = none); empty: no caps.
   std::vector<double> rowCaps;
