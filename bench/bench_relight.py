@@ -5,12 +5,15 @@ noisy: the ratios are the figures; the absolute times are this run's).
 
     .venv/bin/python bench/bench_relight.py                      # 1024x1024 RGB, light 256x256, s = 6 and 20
     .venv/bin/python bench/bench_relight.py --camera 512 --terms 6 --repeat 5
+    .venv/bin/python bench/bench_relight.py --layout coherent --paths band:int8 band:float16 basis:float16:0.03
 
 The window: camera 1024x1024, 3 channels (3.1 M rows), light 256x256 RGB, w = 9, codes in a
 K = 256 dictionary learnt (Algorithm 1) on a simulated heterogeneous slab; each row has s terms
 (6: what recoveries give after pruning; 20: what they give unpruned), atoms drawn uniformly (no
 spatial coherence: the least cache-friendly case for the planes path) and weights summing to a
-transmittance in [0.2, 1]. The light is a smooth sky (gradient, sun lobe, clouds). Accuracy is
+transmittance in [0.2, 1]. `--layout coherent` draws the atoms per 4x4-pixel tile instead (the 16
+pixels sharing a light window share their atoms, each with its own weights: what recovered windows
+look like, panes of one glass), the cache-friendly case. The light is a smooth sky (gradient, sun lobe, clouds). Accuracy is
 the PSNR of each path's frame against Ltm.relight (the reference codes path), peak = its max.
 """
 from __future__ import annotations
@@ -38,13 +41,18 @@ def learnt_atoms(K=256, seed=0):
     return np.asarray(D.atoms, dtype=np.float32).reshape(K, 9, 9)
 
 
-def coded_window(camera, light, terms, atoms, channels=3, seed=0):
+def coded_window(camera, light, terms, atoms, channels=3, seed=0, layout="uniform"):
     rng = np.random.default_rng(seed)
     g = vitrail.BandGeometry(camera_size=(camera, camera), light_size=(light, light), window=atoms.shape[1])
     rows = camera * camera * channels
     K = atoms.shape[0]
     starts = np.arange(rows + 1, dtype=np.uint64) * terms
-    atom = rng.integers(0, K, rows * terms, dtype=np.int32)
+    if layout == "uniform":
+        atom = rng.integers(0, K, rows * terms, dtype=np.int32)
+    else:  # one atom set per 4x4-pixel tile, shared by its pixels and channels
+        tiles = rng.integers(0, K, (camera // 4, camera // 4, terms), dtype=np.int32)
+        atom = np.repeat(np.repeat(tiles, 4, axis=0), 4, axis=1)[:, :, None, :]
+        atom = np.ascontiguousarray(np.broadcast_to(atom, (camera, camera, channels, terms))).ravel()
     weight = rng.random((rows, terms), dtype=np.float32)
     weight *= (0.2 + 0.8 * rng.random((rows, 1), dtype=np.float32)) / weight.sum(axis=1, keepdims=True)
     zeros = np.zeros(rows * terms, np.int32)
@@ -130,6 +138,7 @@ PATHS = [
     ("codes", "float32", 0.0),
     ("band", "float32", 0.0),
     ("band", "float16", 0.0),
+    ("band", "int8", 0.0),
     ("planes", "float32", 0.0),
     ("basis", "float32", 0.01),
     ("basis", "float16", 0.01),
@@ -138,8 +147,8 @@ PATHS = [
 ]
 
 
-def run(camera, light_size, terms, atoms, repeat, threads, paths=PATHS):
-    ltm = coded_window(camera, light_size, terms, atoms)
+def run(camera, light_size, terms, atoms, repeat, threads, paths=PATHS, layout="uniform"):
+    ltm = coded_window(camera, light_size, terms, atoms, layout=layout)
     light = sky(light_size)
     T = csr_of_coded(ltm, 3)
     l = light.ravel()
@@ -147,7 +156,7 @@ def run(camera, light_size, terms, atoms, repeat, threads, paths=PATHS):
     ref = ltm.relight(light, threads=threads)
     np.testing.assert_allclose((T @ l).reshape(ref.shape), ref, rtol=1e-4, atol=1e-5 * float(ref.max()))
     rows = []
-    print(f"\n1-Mpx coded window: camera {camera}x{camera}x3, light {light_size}x{light_size}x3, w = 9, K = {len(atoms)},"
+    print(f"\n{camera * camera / 2**20:.2f}-Mpx coded window ({layout} atoms): camera {camera}x{camera}x3, light {light_size}x{light_size}x3, w = 9, K = {len(atoms)},"
           f" s = {terms} terms/row; T has {T.nnz / 1e6:.0f} M non-zeros")
     print(f"  scipy.sparse CSR T @ l (float32, 1 thread): {sp_med * 1e3:8.1f} ms/frame (min {sp_min * 1e3:.1f})")
     print(f"  {'path':<8} {'precision':<9} {'tol':>5} {'prep s':>7} {'ms/frame':>9} {'min ms':>7} {'x scipy':>8}"
@@ -160,7 +169,7 @@ def run(camera, light_size, terms, atoms, repeat, threads, paths=PATHS):
         reps = repeat if r.path != "codes" else max(2, repeat // 3)
         med, mn = timed(lambda: r.relight(light, out), reps)
         q = psnr(ref, out)
-        row = dict(terms=terms, path=path, chosen=r.path, precision=precision, tolerance=tol, prepare_s=prep,
+        row = dict(layout=layout, terms=terms, path=path, chosen=r.path, precision=precision, tolerance=tol, prepare_s=prep,
                    ms=med * 1e3, min_ms=mn * 1e3, ratio_vs_scipy=sp_med / med, psnr_db=q, mbytes=r.nbytes / 1e6,
                    rank=r.basis_rank, scipy_ms=sp_med * 1e3)
         rows.append(row)
@@ -179,22 +188,37 @@ def main(argv=None):
     ap.add_argument("--terms", type=int, nargs="+", default=[6, 20])
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--layout", choices=["uniform", "coherent", "both"], default="uniform",
+                    help="atoms drawn per row (uniform) or per 4x4-pixel tile (coherent)")
+    ap.add_argument("--paths", nargs="+", metavar="PATH:PRECISION[:TOL]",
+                    help="only these paths, e.g. band:int8 basis:float16:0.03 (default: all)")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
     atoms = learnt_atoms()
     print(f"machine load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores;"
           f" {args.threads} threads per frame")
+    paths = PATHS
+    if args.paths:
+        paths = []
+        for spec in args.paths:
+            part = spec.split(":")
+            paths.append((part[0], part[1] if len(part) > 1 else "float32", float(part[2]) if len(part) > 2 else 0.0))
+    layouts = ["uniform", "coherent"] if args.layout == "both" else [args.layout]
     rows = []
-    for s in args.terms:
-        rows += run(args.camera, args.light, s, atoms, args.repeat, args.threads)
+    for layout in layouts:
+        for s in args.terms:
+            rows += run(args.camera, args.light, s, atoms, args.repeat, args.threads, paths, layout)
     print(f"\nmachine load average at end: {os.getloadavg()[0]:.1f}")
-    for s in args.terms:
-        mine = [r for r in rows if r["terms"] == s and r["path"] != "auto"]
-        exact = [r for r in mine if r["tolerance"] == 0]
+    for layout, s in [(lay, s) for lay in layouts for s in args.terms]:
+        mine = [r for r in rows if r["terms"] == s and r["layout"] == layout and r["path"] != "auto"]
+        if not mine:
+            continue
+        # Exact: float32/float16 exact paths; int8 is within its stated bound (2^-9 of a row's range).
+        exact = [r for r in mine if r["tolerance"] == 0 and r["precision"] != "int8"] or mine
         best = min(exact, key=lambda r: r["ms"])
         fastest = min(mine, key=lambda r: r["ms"])
         verdict = "met" if fastest["ms"] <= TARGET_MS else "NOT met"
-        print(f"s = {s}: fastest exact path {best['path']}/{best['precision']} {best['ms']:.1f} ms ({best['ratio_vs_scipy']:.1f}x"
+        print(f"{layout}, s = {s}: fastest exact path {best['path']}/{best['precision']} {best['ms']:.1f} ms ({best['ratio_vs_scipy']:.1f}x"
               f" scipy.sparse); fastest overall {fastest['path']}/{fastest['precision']} {fastest['ms']:.1f} ms at"
               f" {fastest['psnr_db']:.1f} dB ({fastest['ratio_vs_scipy']:.1f}x scipy.sparse). {TARGET_MS:.0f} ms target"
               f" {verdict} in this run.")

@@ -13,9 +13,11 @@ namespace vitrail::python {
 namespace {
 
 RelightPrecision precisionFromName(const std::string& name) {
-  if (name == "float32" || name == "f32") return RelightPrecision::Float32;
-  if (name == "float16" || name == "f16" || name == "half") return RelightPrecision::Float16;
-  throw py::value_error("precision must be 'float32' or 'float16', got '" + name + "'");
+  try {
+    return relightPrecisionFromName(name);
+  } catch (const InvalidArgument& e) {
+    throw py::value_error(e.what());
+  }
 }
 
 py::dict costsDict(const RelightCosts& c) {
@@ -34,7 +36,8 @@ An LTM converted once for fast repeated relighting, y = T l.
 path: "auto" (cost model), "codes" (as stored), "band" (decoded band), "planes" (coded LTMs:
 per-atom pre-filtered light planes, one GEMM a frame) or "basis" (lossy: rows on the r leading
 principal directions, r the smallest rank within basis_tolerance = ||T - T^||_F / ||T||_F).
-precision: "float32" or "float16" (band weights / basis coefficients). light_channels: what the
+precision: "float32", "float16" (band weights / basis coefficients) or "int8" (band weights on a
+per-row 8-bit grid, |w^ - w| <= (max(0, max w) - min(0, min w)) / 510). light_channels: what the
 cost model plans for (1 = grey light, 0 = the LTM's channels). relight() calls on one object are
 serialised; use one object per thread for concurrency.)doc")
       .def(py::init([](const Ltm& t, const std::string& path, const std::string& precision, double tol,
@@ -76,7 +79,7 @@ serialised; use one object per thread for concurrency.)doc")
           "y = T l for a light (H_l, W_l, C) or (H_l, W_l, 1); writes into `out` when given (no allocation).")
       .def_property_readonly("path", [](const PreparedRelighter& r) { return std::string(relightPathName(r.path())); })
       .def_property_readonly("precision", [](const PreparedRelighter& r) {
-        return std::string(r.precision() == RelightPrecision::Float16 ? "float16" : "float32");
+        return std::string(relightPrecisionName(r.precision()));
       })
       .def_property_readonly("nbytes", &PreparedRelighter::bytes, "Bytes of the prepared layout.")
       .def_property_readonly("costs", [](const PreparedRelighter& r) { return costsDict(r.costs()); },

@@ -3,6 +3,9 @@ the same T (an external oracle) and against Ltm.relight, per precision.
 
 Stated tolerances: float32 paths agree to 1e-5 of the image's peak (summation order only);
 float16 band weights are rounded to 2^-11 relative, so |y16 - y| <= 2^-11 * (|T| l) per value;
+int8 band weights sit on each row's grid of 255 steps from min(0, min w) to max(0, max w), so
+|w8 - w| <= range / 510 per weight and |y8 - y| <= sum over the row's slots of range / 510 * sum |l|
+over the cells the grid covers (the non-zero cells when the row is non-negative, else all);
 the basis path stays within its reported ||T - T^||_F / ||T||_F on the relit frames.
 """
 from __future__ import annotations
@@ -42,6 +45,36 @@ def csr_of(ltm, light_channels):
     return sp.csr_matrix((vals, (rows, cols)), shape=(Hc * Wc * C, Hl * Wl * light_channels))
 
 
+def int8_bound(ltm, light, light_channels):
+    """The int8 band path's stated bound per output value: for each slot row, (max(0, max w) -
+    min(0, min w)) / 510 times the sum of |l| over the cells its grid covers (non-zero cells of a
+    non-negative row; the whole in-plane window otherwise)."""
+    g = ltm.geometry
+    (Wc, Hc), (Wl, Hl), w = g.camera_size, g.light_size, g.window
+    C = ltm.channels
+    coupled = ltm.coupling == vitrail.Coupling.COUPLED
+    S = C if coupled else 1
+    band = np.asarray(ltm.band(), dtype=np.float64).reshape(Hc, Wc, C, S, w, w)
+    lo, hi = np.minimum(band.min(axis=(-2, -1)), 0), np.maximum(band.max(axis=(-2, -1)), 0)
+    step = (hi - lo) / 510
+    h = w // 2
+    padded = np.zeros((Hl + 2 * h, Wl + 2 * h, light_channels))
+    padded[h:h + Hl, h:h + Wl] = np.abs(light)
+    bound = np.zeros((Hc, Wc, C))
+    for y in range(Hc):
+        for x in range(Wc):
+            ax, ay = g.anchor(x, y)
+            if not (0 <= ax < Wl and 0 <= ay < Hl):
+                continue  # windows centred off the plane are evaluated exactly, cell by cell
+            win = padded[ay:ay + w, ax:ax + w]
+            for c in range(C):
+                for s in range(S):
+                    lc = 0 if light_channels == 1 else (s if coupled else c)
+                    covered = band[y, x, c, s] != 0 if lo[y, x, c, s] == 0 else np.ones((w, w), bool)
+                    bound[y, x, c] += step[y, x, c, s] * win[..., lc][covered].sum()
+    return bound
+
+
 def random_coded(g, channels, rng, coupled=False, K=6, wd=3, max_terms=5):
     atoms = rng.random((K, wd, wd)).astype(np.float32) * (rng.random((K, wd, wd)) < 0.7)
     atoms[:, wd // 2, wd // 2] += 0.1
@@ -78,17 +111,44 @@ def test_exact_paths_equal_the_scipy_product(gkw, coupled, light_channels, rng):
     peak = float(np.abs(oracle).max())
     np.testing.assert_allclose(ltm.relight(light), oracle, atol=1e-5 * peak)
     for path in ["codes", "band", "planes"]:
-        for precision in ["float32", "float16"]:
+        for precision in ["float32", "float16", "int8"]:
             r = vitrail.PreparedRelighter(ltm, path=path, precision=precision, threads=2)
             assert r.path == path and r.precision == precision
             y = r.relight(light)
             if precision == "float16" and path == "band":
                 assert np.all(np.abs(y - oracle) <= 2.0**-11 * scale + 1e-6 * peak)
+            elif precision == "int8" and path == "band":
+                err = np.abs(y - oracle)
+                assert np.all(err <= int8_bound(ltm, light, light_channels) + 1e-6 * peak)
+                assert err.max() > 0  # the grid is really 8-bit
             else:
                 np.testing.assert_allclose(y, oracle, atol=1e-5 * peak)
     # The banded form of the same T through the band path.
     np.testing.assert_allclose(vitrail.PreparedRelighter(ltm.decode(), path="band").relight(light), oracle,
                                atol=1e-5 * peak)
+
+
+@pytest.mark.parametrize("window", [5, 11], ids=["registers", "wide-window"])
+def test_int8_band_handles_negative_weights_and_reuses_out(window, rng):
+    # A banded LTM with signed weights (a difference of transports): the rows' grids start below 0.
+    # Dense rows: w = 11 keeps 121 cells a group, past the register kernels (generic loop).
+    g = vitrail.BandGeometry(camera_size=(24, 16), light_size=(12, 8), window=window)
+    base = np.asarray(random_coded(g, 3, rng).band())
+    signed = np.where(base != 0, base - 0.5 * base.mean(), 0).astype(np.float32)
+    ltm = vitrail.Ltm.from_band(signed, g)
+    r = vitrail.PreparedRelighter(ltm, path="band", precision="int8")
+    assert r.precision == "int8" and "int8" in repr(r)
+    out = np.empty((16, 24, 3), np.float32)
+    for light_channels in [1, 3]:
+        light = rng.random((8, 12, light_channels)).astype(np.float32)
+        ref = ltm.relight(light)
+        assert r.relight(light, out) is out
+        err = np.abs(out - ref)
+        assert np.all(err <= int8_bound(ltm, light, light_channels) + 1e-6 * np.abs(ref).max())
+    # int8 keeps to the band path; Auto keeps the exact basis rule.
+    with pytest.raises(ValueError, match="int8"):
+        vitrail.PreparedRelighter(ltm, path="basis", precision="int8", basis_tolerance=0.1)
+    assert vitrail.PreparedRelighter(ltm, precision="int8", basis_tolerance=0.1).path != "basis"
 
 
 def test_basis_path_keeps_its_reported_error_and_writes_into_out(rng):
@@ -123,7 +183,7 @@ def test_auto_path_follows_the_cost_model_and_errors_are_clear(rng):
         vitrail.PreparedRelighter(ltm.decode(), path="planes")
     with pytest.raises(ValueError, match="auto, codes, band, planes, basis"):
         vitrail.PreparedRelighter(ltm, path="fast")
-    with pytest.raises(ValueError, match="float32"):
+    with pytest.raises(ValueError, match="float32, float16, int8"):
         vitrail.PreparedRelighter(ltm, precision="float64")
     with pytest.raises(ValueError, match="8x8"):
         r.relight(np.zeros((9, 8, 3), np.float32))

@@ -9,6 +9,7 @@
 #include <limits>
 #include <mutex>
 #include <sstream>
+#include <type_traits>
 #include <vector>
 
 #if defined(__AVX2__) && defined(__F16C__) && defined(__FMA__)
@@ -139,6 +140,47 @@ inline float dot(const std::uint16_t* a, const float* b, int n) {
   return acc;
 }
 
+// Dot of an 8-bit code row with a window of nvec·8 floats (the window's tail past ν is zero, so
+// the bytes read past the row's end, from the next row or the buffer's slack, add nothing).
+inline float dotCodes(const std::uint8_t* a, const float* b, int nvec) {
+#ifdef VITRAIL_HAVE_F16C
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0;
+  int i = 0;
+  const auto load = [&](int k) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a + 8 * k))));
+  };
+  for (; i + 2 <= nvec; i += 2) {
+    v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
+    v1 = _mm256_fmadd_ps(load(i + 1), _mm256_loadu_ps(b + 8 * i + 8), v1);
+  }
+  if (i < nvec) v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
+  return hsum(_mm256_add_ps(v0, v1));
+#else
+  float acc = 0.f;
+  for (int i = 0; i < nvec * 8; ++i) acc += float(a[i]) * b[i];
+  return acc;
+#endif
+}
+
+#ifdef VITRAIL_HAVE_F16C
+inline __m256 loadWeights(const float* a) { return _mm256_loadu_ps(a); }
+inline __m256 loadWeights(const std::uint16_t* a) { return loadHalf(a); }
+inline __m256 loadWeights(const std::uint8_t* a) {
+  return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a))));
+}
+// Dot of a row with a window held in NV registers (loaded once for all the rows of an anchor).
+template <int NV, class W>
+inline float dotWindow(const W* a, const __m256* win) {
+  __m256 acc0 = _mm256_setzero_ps(), acc1 = acc0;
+  for (int i = 0; i + 1 < NV; i += 2) {
+    acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * i), win[i], acc0);
+    acc1 = _mm256_fmadd_ps(loadWeights(a + 8 * i + 8), win[i + 1], acc1);
+  }
+  if (NV % 2) acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * (NV - 1)), win[NV - 1], acc0);
+  return hsum(_mm256_add_ps(acc0, acc1));
+}
+#endif
+
 // ---- light handling -------------------------------------------------------------------------
 
 void checkLight(const BandGeometry& g, int C, Coupling coupling, ConstImageView light, const char* who) {
@@ -229,6 +271,22 @@ const char* relightPathName(RelightPath path) {
   return "?";
 }
 
+const char* relightPrecisionName(RelightPrecision precision) {
+  switch (precision) {
+    case RelightPrecision::Float32: return "float32";
+    case RelightPrecision::Float16: return "float16";
+    case RelightPrecision::Int8: return "int8";
+  }
+  return "?";
+}
+
+RelightPrecision relightPrecisionFromName(const std::string& name) {
+  if (name == "float32" || name == "f32") return RelightPrecision::Float32;
+  if (name == "float16" || name == "f16" || name == "half") return RelightPrecision::Float16;
+  if (name == "int8") return RelightPrecision::Int8;
+  throw InvalidArgument(detail::concat("precision must be one of float32, float16, int8; got '", name, "'"));
+}
+
 RelightPath relightPathFromName(const std::string& name) {
   for (RelightPath p : {RelightPath::Auto, RelightPath::Codes, RelightPath::Band, RelightPath::Planes, RelightPath::Basis})
     if (name == relightPathName(p)) return p;
@@ -267,6 +325,17 @@ struct PreparedRelighter::Impl {
   std::vector<std::uint16_t> band16;    // ... float16
   int rowWidth = 0;                     // floats a row in band32/band16: ν (Band) or r (Basis)
 
+  // Band: rows grouped by anchor, so a frame gathers each light window once and streams the
+  // rows that read it. Row k·C·S + c·S + s belongs to pixel groupPixels[k]. A group keeps only
+  // the cells some of its rows weigh (the union of their supports: exact, fewer bytes).
+  std::vector<std::uint32_t> groupStart;   // per anchor v·W_l + u (H_l W_l + 1 entries)
+  std::vector<std::uint32_t> groupPixels;  // in-plane camera pixels y·W_c + x, by anchor
+  std::vector<std::uint32_t> cellStart;    // per anchor: its kept cells in cellOffsets
+  std::vector<std::uint32_t> cellOffsets;  // kept cell (i, j) as i·(W_l + 2h) + j in the padded light
+  std::vector<std::uint64_t> groupRowStart;  // per anchor: first element of its rows
+  std::vector<std::uint8_t> band8;         // Int8 codes, n_a a row, packed, + rowWidth bytes of slack
+  std::vector<float> rowStep, rowLow;      // Int8: ŵ = low + step·q; rowLow empty when every low is 0
+
   std::vector<float> basisT;  // Basis: Vᵀ, ν × r row-major
   int rank = 0;
   double basisError = 0;
@@ -282,9 +351,12 @@ struct PreparedRelighter::Impl {
 
   mutable std::mutex mutex;
   mutable std::vector<float> padded, patches, products;
+  mutable std::vector<float> windows;  // Band: per thread, C_l windows of rowWidth floats + C_l sums
 
   std::size_t bytes() const {
-    std::size_t b = band32.size() * 4 + band16.size() * 2 + basisT.size() * 4 + atomsT.size() * 4 +
+    std::size_t b = band32.size() * 4 + band16.size() * 2 + band8.size() + (rowStep.size() + rowLow.size()) * 4 +
+                    (groupStart.size() + groupPixels.size() + cellStart.size() + cellOffsets.size()) * 4 +
+                    groupRowStart.size() * 8 + basisT.size() * 4 + atomsT.size() * 4 +
                     planeStart.size() * 4 + planeTerms.size() * sizeof(PlaneTerm) + anchorX.size() * 8;
     for (const auto& r : outside) b += r.weights.size() * 4;
     if (codes) b += codes->bandBytes();
@@ -292,6 +364,54 @@ struct PreparedRelighter::Impl {
   }
 
   int lightChannel(int Cl, int c, int s) const { return Cl == 1 ? 0 : (S == 1 ? c : s); }
+
+#ifdef VITRAIL_HAVE_F16C
+  // Band: adds the rows of anchor entries k0..k1 that read light channel lc to their pixels'
+  // outputs, the window (NV·8 floats, zero tail) staying in registers.
+  template <int NV, class W>
+  void bandAnchor(const W* band, std::size_t stride, const float* window, float windowSum, int Cl, int lc,
+                  std::uint32_t k0, std::uint32_t k1, ImageView out) const {
+    __m256 win[NV];
+    for (int i = 0; i < NV; ++i) win[i] = _mm256_loadu_ps(window + 8 * i);
+    const int CS = C * S;
+    const std::size_t first = std::size_t(k0) * CS;  // band points at the group's first row
+    const auto row = [&](std::size_t r) {
+      const float d = dotWindow<NV>(band + (r - first) * stride, win);
+      if constexpr (std::is_same_v<W, std::uint8_t>)
+        return rowStep[r] * d + (rowLow.empty() ? 0.f : rowLow[r] * windowSum);
+      else
+        return d;
+    };
+    for (std::uint32_t k = k0; k < k1; ++k) {
+      float* dst = out.data + std::size_t(groupPixels[k]) * C;  // out.pixel(y, x), p = y W_c + x
+      const std::size_t r0 = std::size_t(k) * CS;
+      if (S == 1 && Cl == C) {  // per-channel LTM, colour light: one row a pixel reads this channel
+        dst[lc] += row(r0 + lc);
+      } else if (S == 1) {  // grey light: every row reads it
+        for (int c = 0; c < C; ++c) dst[c] += row(r0 + c);
+      } else {
+        for (int c = 0; c < C; ++c)
+          for (int s = 0; s < S; ++s)
+            if (lightChannel(Cl, c, s) == lc) dst[c] += row(r0 + std::size_t(c) * S + s);
+      }
+    }
+  }
+  // All C_l channels of anchor a (windows: C_l × rowWidth floats, n_a kept cells, zero tail).
+  template <int NV>
+  void bandAnchorAll(std::size_t a, int n, const float* windows, const float* sums, int Cl, ImageView out) const {
+    const std::uint32_t k0 = groupStart[a], k1 = groupStart[a + 1];
+    for (std::uint32_t k = k0; k < k1; ++k) std::fill_n(out.data + std::size_t(groupPixels[k]) * C, C, 0.f);
+    const std::size_t at = groupRowStart[a];
+    for (int lc = 0; lc < Cl; ++lc) {
+      const float* win = windows + std::size_t(lc) * rowWidth;
+      switch (precision) {
+        case RelightPrecision::Float32: bandAnchor<NV>(band32.data() + at, NV * 8, win, 0.f, Cl, lc, k0, k1, out); break;
+        case RelightPrecision::Float16: bandAnchor<NV>(band16.data() + at, NV * 8, win, 0.f, Cl, lc, k0, k1, out); break;
+        case RelightPrecision::Int8: bandAnchor<NV>(band8.data() + at, std::size_t(n), win, sums[lc], Cl, lc, k0, k1, out); break;
+      }
+    }
+  }
+#endif
 
   void prepareBand(const Ltm& t);
   void prepareBasis(const Ltm& t, double tolerance);
@@ -301,26 +421,118 @@ struct PreparedRelighter::Impl {
 };
 
 void PreparedRelighter::Impl::prepareBand(const Ltm& t) {
-  // Rows padded to whole 8-float vectors, matched by the frame's window matrix.
-  rowWidth = (nu + 7) / 8 * 8;
-  const std::size_t n = std::size_t(rows) * rowWidth;
-  std::vector<float> values(n, 0.f);
-  parallelFor(0, rows, threads, [&](std::int64_t r, int) {
-    float* dst = values.data() + r * rowWidth;
-    if (t.kind() == LtmKind::Banded)
-      std::copy(t.band().data() + r * nu, t.band().data() + (r + 1) * nu, dst);
-    else
-      decodeUnclipped(t, std::size_t(r), dst);
-  });
-  if (precision == RelightPrecision::Float16) {
-    band16.resize(n);
-    parallelFor(0, rows / 4096 + 1, threads, [&](std::int64_t b, int) {
-      const std::size_t e = std::min(n, std::size_t(b + 1) * 4096 * rowWidth);
-      for (std::size_t i = std::size_t(b) * 4096 * rowWidth; i < e; ++i) band16[i] = toHalf(values[i]);
-    });
-  } else {
-    band32 = std::move(values);
+  // Counting sort of the in-plane pixels by anchor: pixels sharing a window become neighbours.
+  const std::int64_t Ml = g.lightPixels();
+  const int Wl = g.light().width;
+  groupStart.assign(std::size_t(Ml) + 1, 0);
+  for (std::size_t p = 0; p < anchorX.size(); ++p)
+    if (anchorX[p] != kOutside) ++groupStart[std::size_t(anchorY[p]) * Wl + anchorX[p] + 1];
+  for (std::int64_t a = 0; a < Ml; ++a) groupStart[a + 1] += groupStart[a];
+  groupPixels.resize(groupStart[Ml]);
+  {
+    std::vector<std::uint32_t> next(groupStart.begin(), groupStart.end() - 1);
+    for (std::size_t p = 0; p < anchorX.size(); ++p)
+      if (anchorX[p] != kOutside) groupPixels[next[std::size_t(anchorY[p]) * Wl + anchorX[p]]++] = std::uint32_t(p);
   }
+
+  // A row of entry k, slot cs: decoded, cells off the light plane cleared (structural zeros that
+  // meet zero light; clearing them keeps the int8 grid to the weights that count and the row
+  // equal to Ltm::band()'s).
+  const int CS = C * S;
+  const auto decodeRow = [&](std::uint32_t k, int cs, float* row) {
+    const std::size_t src = std::size_t(groupPixels[k]) * CS + cs;
+    if (t.kind() == LtmKind::Banded)
+      std::copy(t.band().data() + src * nu, t.band().data() + (src + 1) * nu, row);
+    else
+      decodeUnclipped(t, src, row);
+    const int ax = anchorX[groupPixels[k]], ay = anchorY[groupPixels[k]];
+    for (int i = 0; i < w; ++i)
+      for (int j = 0; j < w; ++j) {
+        const int u = ax - h + j, v = ay - h + i;
+        if (u < 0 || v < 0 || u >= g.light().width || v >= g.light().height) row[i * w + j] = 0.f;
+      }
+  };
+  const int nt = resolveThreads(threads);
+  std::vector<std::vector<float>> scratch(static_cast<std::size_t>(nt), std::vector<float>(nu));
+
+  // Pass 1: the cells each group keeps (weighed by one of its rows).
+  std::vector<std::uint8_t> keep(std::size_t(Ml) * nu, 0);
+  parallelFor(0, Ml, threads, [&](std::int64_t a, int tid) {
+    float* row = scratch[std::size_t(tid)].data();
+    std::uint8_t* mask = keep.data() + std::size_t(a) * nu;
+    for (std::uint32_t k = groupStart[a]; k < groupStart[a + 1]; ++k)
+      for (int cs = 0; cs < CS; ++cs) {
+        decodeRow(k, cs, row);
+        for (int i = 0; i < nu; ++i) mask[i] |= row[i] != 0.f;
+      }
+  });
+  rowWidth = (nu + 7) / 8 * 8;  // the widest group's window
+  const int paddedStride = g.light().width + 2 * h;
+  cellStart.assign(std::size_t(Ml) + 1, 0);
+  groupRowStart.assign(std::size_t(Ml) + 1, 0);
+  cellOffsets.clear();
+  for (std::int64_t a = 0; a < Ml; ++a) {
+    const std::uint8_t* mask = keep.data() + std::size_t(a) * nu;
+    for (int i = 0; i < nu; ++i)
+      if (mask[i]) cellOffsets.push_back(std::uint32_t((i / w) * paddedStride + i % w));
+    cellStart[a + 1] = std::uint32_t(cellOffsets.size());
+    const int n = int(cellStart[a + 1] - cellStart[a]);
+    const int rowStride = precision == RelightPrecision::Int8 ? n : (n + 7) / 8 * 8;
+    groupRowStart[a + 1] = groupRowStart[a] + std::uint64_t(groupStart[a + 1] - groupStart[a]) * CS * rowStride;
+  }
+  keep = {};
+
+  // Pass 2: the kept cells of every row, float rows padded to whole 8-float vectors (zero tail),
+  // int8 rows packed (n_a bytes).
+  const std::size_t kept = groupPixels.size() * CS;
+  const std::uint64_t total = groupRowStart[Ml];
+  switch (precision) {
+    case RelightPrecision::Float32: band32.assign(total, 0.f); break;
+    case RelightPrecision::Float16: band16.assign(total, 0); break;
+    case RelightPrecision::Int8:
+      band8.assign(total + rowWidth, 0);
+      rowStep.assign(kept, 0.f);
+      rowLow.assign(kept, 0.f);
+      break;
+  }
+  parallelFor(0, Ml, threads, [&](std::int64_t a, int tid) {
+    float* row = scratch[std::size_t(tid)].data();
+    const std::uint32_t c0 = cellStart[a];
+    const int n = int(cellStart[a + 1] - c0);
+    const int rowStride = precision == RelightPrecision::Int8 ? n : (n + 7) / 8 * 8;
+    // Kept cell index in the window, from its padded offset.
+    std::vector<int> cells(static_cast<std::size_t>(n));
+    for (int e = 0; e < n; ++e) {
+      const std::uint32_t off = cellOffsets[c0 + e];
+      cells[e] = int(off / paddedStride) * w + int(off % paddedStride);
+    }
+    for (std::uint32_t k = groupStart[a]; k < groupStart[a + 1]; ++k)
+      for (int cs = 0; cs < CS; ++cs) {
+        decodeRow(k, cs, row);
+        const std::size_t dst = std::size_t(k) * CS + cs;
+        const std::size_t at = groupRowStart[a] + (dst - std::size_t(groupStart[a]) * CS) * rowStride;
+        if (precision == RelightPrecision::Float32) {
+          for (int e = 0; e < n; ++e) band32[at + e] = row[cells[e]];
+        } else if (precision == RelightPrecision::Float16) {
+          for (int e = 0; e < n; ++e) band16[at + e] = toHalf(row[cells[e]]);
+        } else {
+          // The row's own grid from min(0, min w) to max(0, max w): zeros stay exact.
+          float lo = 0.f, hi = 0.f;
+          for (int i = 0; i < nu; ++i) {
+            lo = std::min(lo, row[i]);
+            hi = std::max(hi, row[i]);
+          }
+          const float range = hi - lo, inv = range > 0 ? 255.f / range : 0.f;
+          for (int e = 0; e < n; ++e)  // round half up
+            band8[at + e] = std::uint8_t(std::min(255.f, std::max(0.f, (row[cells[e]] - lo) * inv)) + 0.5f);
+          rowStep[dst] = range / 255.f;
+          rowLow[dst] = lo;
+        }
+      }
+  });
+  if (precision == RelightPrecision::Int8 &&
+      std::all_of(rowLow.begin(), rowLow.end(), [](float v) { return v == 0.f; }))
+    rowLow = {};
 }
 
 void PreparedRelighter::Impl::prepareBasis(const Ltm& t, double tolerance) {
@@ -439,7 +651,9 @@ void PreparedRelighter::Impl::estimateCosts(const Ltm& t, int Cl, int rankGuess)
   const double inf = std::numeric_limits<double>::infinity();
   const double R = double(rows), Ml = double(g.lightPixels());
   const double bytesPerWeight = precision == RelightPrecision::Float16 ? 2 : 4;
-  costs.band = Cl * Ml * nu * 8 / bandwidth + R * nu / dotRate + R * nu * bytesPerWeight / bandwidth;
+  // Band: one window gather per anchor (light-sized, cached), then the rows' bytes streamed.
+  const double bandRowBytes = precision == RelightPrecision::Int8 ? nu + 4.0 : ((nu + 7) / 8 * 8) * bytesPerWeight;
+  costs.band = Cl * Ml * nu * 4 / bandwidth + R * nu / dotRate + R * bandRowBytes / bandwidth;
   const double r = rankGuess;
   costs.basis = Cl * Ml * nu * 8 / bandwidth + Cl * Ml * nu * r / gemmRate + R * r / dotRate +
                 R * r * bytesPerWeight / bandwidth;
@@ -504,6 +718,8 @@ PreparedRelighter::PreparedRelighter(const Ltm& ltm, const PreparedRelightOption
           "PreparedRelighter: the planes path needs a coded LTM; this one is banded");
   require(options.path != RelightPath::Basis || options.basisTolerance > 0,
           "PreparedRelighter: the basis path is lossy and needs basis_tolerance > 0");
+  require(options.path != RelightPath::Basis || options.precision != RelightPrecision::Int8,
+          "PreparedRelighter: int8 applies to the band path; the basis path takes float32 or float16");
   const int Cl = options.lightChannels > 0 ? options.lightChannels : m.C;
   m.estimateCosts(ltm, Cl, std::max(1, m.nu / 4));
 
@@ -513,7 +729,7 @@ PreparedRelighter::PreparedRelighter(const Ltm& ltm, const PreparedRelightOption
     RelightPath best = RelightPath::Band;
     for (RelightPath p : {RelightPath::Codes, RelightPath::Planes})
       if (m.costs.of(p) < m.costs.of(best)) best = p;
-    if (options.basisTolerance > 0) {
+    if (options.basisTolerance > 0 && options.precision != RelightPrecision::Int8) {
       m.prepareBasis(ltm, options.basisTolerance);
       m.estimateCosts(ltm, Cl, m.rank);
       if (m.costs.basis < m.costs.of(best)) {
@@ -585,7 +801,7 @@ int PreparedRelighter::channels() const { return impl_->C; }
 std::string PreparedRelighter::describe() const {
   std::ostringstream os;
   os << "PreparedRelighter(path=" << relightPathName(impl_->path)
-     << ", precision=" << (impl_->precision == RelightPrecision::Float16 ? "float16" : "float32")
+     << ", precision=" << relightPrecisionName(impl_->precision)
      << ", bytes=" << bytes();
   if (impl_->path == RelightPath::Basis) os << ", rank=" << impl_->rank << ", error=" << impl_->basisError;
   if (impl_->path == RelightPath::Planes) os << ", atoms=" << impl_->usedAtoms;
@@ -615,28 +831,75 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
   const bool half = m.precision == RelightPrecision::Float16;
 
   if (m.path == RelightPath::Band) {
-    // The window matrix (H_l W_l × ν, padded): camera pixels sharing a window share its row.
-    const std::int64_t Ml = m.g.lightPixels();
-    const int q = m.rowWidth;
-    m.patches.resize(std::size_t(Ml) * q * Cl);
-    for (int lc = 0; lc < Cl; ++lc)
-      patchMatrix(m.padded.data() + planeSize * lc, stride, lp.width, lp.height, w, q,
-                  m.patches.data() + std::size_t(Ml) * q * lc, m.threads);
-    parallelFor(0, cam.height, m.threads, [&](std::int64_t yy, int) {
-      const int y = int(yy);
-      for (int x = 0; x < cam.width; ++x) {
-        const std::size_t p = std::size_t(y) * cam.width + x;
-        if (m.anchorX[p] == kOutside) continue;
-        const std::size_t at = std::size_t(m.anchorY[p]) * lp.width + m.anchorX[p];
-        float* dst = out.pixel(y, x);
-        for (int c = 0; c < C; ++c) {
-          float acc = 0.f;
-          for (int s = 0; s < S; ++s) {
-            const float* lw = m.patches.data() + (std::size_t(Ml) * m.lightChannel(Cl, c, s) + at) * q;
-            const std::size_t r = (p * C + c) * S + s;
-            acc += half ? rowDot(m.band16.data() + r * q, lw, q) : rowDot(m.band32.data() + r * q, lw, q);
+    // Anchor by anchor: gather the C_l light windows once (zero tail), then stream the rows of
+    // the pixels that share them.
+    const int q = m.rowWidth, CS = C * S;
+    const std::size_t perThread = std::size_t(Cl) * (q + 1);
+    if (m.windows.size() < perThread * resolveThreads(m.threads)) m.windows.assign(perThread * resolveThreads(m.threads), 0.f);
+    const bool low = !m.rowLow.empty();
+    parallelFor(0, lp.height, m.threads, [&](std::int64_t v, int tid) {
+      float* win = m.windows.data() + perThread * tid;
+      float* sums = win + std::size_t(Cl) * q;
+      for (int u = 0; u < lp.width; ++u) {
+        const std::size_t a = std::size_t(v) * lp.width + u;
+        const std::uint32_t k0 = m.groupStart[a], k1 = m.groupStart[a + 1];
+        if (k0 == k1) continue;
+        const std::uint32_t* cells = m.cellOffsets.data() + m.cellStart[a];
+        const int n = int(m.cellStart[a + 1] - m.cellStart[a]), qa = (n + 7) / 8 * 8, nvec = qa / 8;
+        if (n == 0) {
+          for (std::uint32_t k = k0; k < k1; ++k) std::fill_n(out.data + std::size_t(m.groupPixels[k]) * C, C, 0.f);
+          continue;
+        }
+        for (int lc = 0; lc < Cl; ++lc) {
+          const float* src = m.padded.data() + planeSize * lc + std::size_t(v) * stride + u;  // window top-left
+          float* dst = win + std::size_t(lc) * q;
+          for (int e = 0; e < n; ++e) dst[e] = src[cells[e]];
+          for (int e = n; e < qa; ++e) dst[e] = 0.f;
+          if (low) {
+            float sum = 0.f;
+            for (int e = 0; e < n; ++e) sum += dst[e];
+            sums[lc] = sum;
           }
-          dst[c] = acc;
+        }
+#ifdef VITRAIL_HAVE_F16C
+        // Windows of up to 96 kept cells stay in registers.
+        switch (nvec) {
+          case 1: m.bandAnchorAll<1>(a, n, win, sums, Cl, out); continue;
+          case 2: m.bandAnchorAll<2>(a, n, win, sums, Cl, out); continue;
+          case 3: m.bandAnchorAll<3>(a, n, win, sums, Cl, out); continue;
+          case 4: m.bandAnchorAll<4>(a, n, win, sums, Cl, out); continue;
+          case 5: m.bandAnchorAll<5>(a, n, win, sums, Cl, out); continue;
+          case 6: m.bandAnchorAll<6>(a, n, win, sums, Cl, out); continue;
+          case 7: m.bandAnchorAll<7>(a, n, win, sums, Cl, out); continue;
+          case 8: m.bandAnchorAll<8>(a, n, win, sums, Cl, out); continue;
+          case 9: m.bandAnchorAll<9>(a, n, win, sums, Cl, out); continue;
+          case 10: m.bandAnchorAll<10>(a, n, win, sums, Cl, out); continue;
+          case 11: m.bandAnchorAll<11>(a, n, win, sums, Cl, out); continue;
+          case 12: m.bandAnchorAll<12>(a, n, win, sums, Cl, out); continue;
+          default: break;
+        }
+#endif
+        const std::size_t at = m.groupRowStart[a], first = std::size_t(k0) * CS;
+        const int rowStride = m.precision == RelightPrecision::Int8 ? n : qa;
+        for (std::uint32_t k = k0; k < k1; ++k) {
+          float* dst = out.data + std::size_t(m.groupPixels[k]) * C;
+          const std::size_t r0 = std::size_t(k) * CS;
+          for (int c = 0; c < C; ++c) {
+            float acc = 0.f;
+            for (int s = 0; s < S; ++s) {
+              const int lc = m.lightChannel(Cl, c, s);
+              const float* lw = win + std::size_t(lc) * q;
+              const std::size_t r = r0 + std::size_t(c) * S + s, e = at + (r - first) * rowStride;
+              switch (m.precision) {
+                case RelightPrecision::Float32: acc += rowDot(m.band32.data() + e, lw, qa); break;
+                case RelightPrecision::Float16: acc += rowDot(m.band16.data() + e, lw, qa); break;
+                case RelightPrecision::Int8:
+                  acc += m.rowStep[r] * dotCodes(m.band8.data() + e, lw, nvec) + (low ? m.rowLow[r] * sums[lc] : 0.f);
+                  break;
+              }
+            }
+            dst[c] = acc;
+          }
         }
       }
     });

@@ -7,9 +7,12 @@
 /// of these per-frame layouts, chosen by a cost model (`RelightPath::Auto`) or by the caller:
 ///
 ///  - `Codes`: the coded rows as stored (s terms of w_d² multiply-adds a row): the reference.
-///  - `Band`: the decoded band, float32 or float16: ν multiply-adds a row against the frame's
-///    *window matrix* (every light window laid out contiguously, built once per frame and light
-///    channel: camera pixels sharing a window share its row).
+///  - `Band`: the decoded band, float32, float16 or int8: ν multiply-adds a row. Rows are stored
+///    grouped by anchor (camera pixels whose windows coincide are contiguous: 16 pixels × C
+///    channels when the camera is 4× finer than the light), so a frame gathers each light window
+///    once into registers and streams the rows that read it; the frame cost is the bytes of the
+///    rows. A group keeps only the cells one of its rows weighs (the union of their supports,
+///    cells off the light plane dropped): exact, and often far fewer than ν cells for coded LTMs.
 ///  - `Planes` (coded LTMs): per-atom pre-filtered light planes \f$ A_k = D_k \star \ell \f$ at
 ///    light resolution (one GEMM per frame, K_used w_d² H_l W_l multiply-adds per light channel),
 ///    then \f$ y[n] = \sum_t \alpha_t A_{k_t}[\text{anchor}_n + \text{shift}_t] \f$: s reads a row.
@@ -22,6 +25,12 @@
 ///
 /// Float16 stores band weights or basis coefficients in IEEE half precision (relative rounding
 /// error ≤ 2⁻¹¹ per weight; accumulation stays float32); light and planes stay float32.
+/// Int8 (band path only) stores each row as 8-bit codes on the row's own affine grid:
+/// \f$ \hat w_i = \ell_r + \sigma_r q_i \f$ with \f$ \ell_r = \min(0, \min_i w_i) \f$,
+/// \f$ \sigma_r = (\max(0, \max_i w_i) - \ell_r)/255 \f$, so \f$ |\hat w_i - w_i| \le
+/// (\max - \ell_r)/510 \f$ (2⁻⁸·⁹⁹ of the row's range; for the usual non-negative rows, of the
+/// row's largest weight, and zero weights stay exactly zero). One byte a weight plus 4 (8 with
+/// negative weights) a row. Codes and planes ignore the precision (they keep float32 terms).
 ///
 /// Windows whose anchor lies outside the light plane (only with affine maps) are kept as
 /// decoded rows and evaluated cell by cell, exactly as `relight()` does.
@@ -43,12 +52,16 @@ namespace vitrail {
 /// Per-frame layouts of a prepared LTM (see the file comment).
 enum class RelightPath { Auto, Codes, Band, Planes, Basis };
 /// Storage precision of band weights and basis coefficients.
-enum class RelightPrecision { Float32, Float16 };
+enum class RelightPrecision { Float32, Float16, Int8 };
 
 /// Name of a path ("auto", "codes", "band", "planes", "basis") and back.
 const char* relightPathName(RelightPath path);
 /// \throw InvalidArgument naming the accepted names.
 RelightPath relightPathFromName(const std::string& name);
+/// Name of a precision ("float32", "float16", "int8") and back (also "f32", "f16", "half").
+const char* relightPrecisionName(RelightPrecision precision);
+/// \throw InvalidArgument naming the accepted names.
+RelightPrecision relightPrecisionFromName(const std::string& name);
 
 /// Options of `PreparedRelighter`.
 struct PreparedRelightOptions {
@@ -64,7 +77,8 @@ struct PreparedRelightOptions {
 };
 
 /// Estimated seconds per frame of each path (infinity where the path does not apply), from
-/// operation counts and memory traffic with constants typical of an AVX2 core.
+/// operation counts and memory traffic with constants typical of an AVX2 core (the band estimate
+/// assumes full ν-cell rows: an upper bound when groups keep fewer cells).
 struct RelightCosts {
   double codes = 0, band = 0, planes = 0, basis = 0;
   double of(RelightPath p) const;
@@ -75,7 +89,7 @@ class PreparedRelighter {
  public:
   /// Prepares `ltm` (which need not outlive the relighter).
   /// \throw InvalidArgument if the path does not apply (Planes on a banded LTM, Basis without
-  ///        a tolerance) or an option is out of range.
+  ///        a tolerance, Int8 on the basis path) or an option is out of range.
   explicit PreparedRelighter(const Ltm& ltm, const PreparedRelightOptions& options = {});
   ~PreparedRelighter();
   PreparedRelighter(PreparedRelighter&&) noexcept;
