@@ -738,6 +738,12 @@ def cmd_info(args) -> int:
     for key, label in (("color_space", "colour space"), ("units", "units")):
         if key in info:
             rows.append((label, str(info[key])))
+    if info.get("kind") in ("banded", "coded"):
+        store = vitrail.storage_report(args.file)
+        text = f"{store['bytes_per_pixel']:.1f} B/pixel, {store['ratio']:.3f} of the float32 band"
+        if "terms_per_row" in store:
+            text += f", {store['terms_per_row']:.1f} terms/row at {store['bytes_per_term']:.2f} B/term"
+        rows.append(("storage", text))
     width = max(len(k) for k, _ in rows)
     out = [f"{k:<{width}}  {v}" for k, v in rows]
     md = info.get("metadata") or {}
@@ -769,7 +775,13 @@ def cmd_info(args) -> int:
 # parser
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    pass
+    """Appends "(default: X)" unless the help already says what the default is, or there is none."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None:
+            return text
+        return super()._get_help_string(action)
 
 
 def _positive_int(text: str) -> int:

@@ -86,6 +86,9 @@ def test_end_to_end_recover_info_relight(capsys, acquisition, tmp_path):
 
     code, text, _ = run(capsys, "info", out)
     assert code == 0 and "banded" in text and "parts:" in text and "window" in text
+    # A banded file of window 9: its storage line compares it with the float32 band it stores.
+    store = vitrail.storage_report(str(out))
+    assert f"{store['ratio']:.3f} of the float32 band" in text and 0 < store["ratio"] < 1.5
 
     light = np.random.default_rng(0).random((8, 8, 3), dtype=np.float32)
     np.save(tmp_path / "light.npy", light)
