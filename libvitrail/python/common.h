@@ -13,9 +13,10 @@
 #include <vector>
 
 #include "vitrail/model/image.h"
-#include "vitrail/model/ltm.h"
 #include "vitrail/model/error.h"
+#include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
+#include "vitrail/recovery/sparse.h"
 
 namespace vitrail::python {
 
@@ -138,6 +139,12 @@ auto runWithProgress(PyProgress& cb, Work&& work) {
   cb.rethrow();
   return out;
 }
+
+/// Sets `opt`'s mu rule from the Python `mu` argument of recover_sparse / recover_tiled: "auto",
+/// None / "unbounded" / inf, a number (fixed), or an (H_c, W_c, C) map. Errors start with `who`.
+void parseMu(const py::object& mu, SparseRecoveryOptions& opt, const char* who);
+/// Sets `opt.shiftMode` from "auto", "average" or "joint". Errors start with `who`.
+void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const char* who);
 
 void bindModel(py::module_& m);
 void bindRelight(py::module_& m);

@@ -9,6 +9,35 @@
 
 namespace vitrail::python {
 
+void parseMu(const py::object& mu, SparseRecoveryOptions& opt, const char* who) {
+  const std::string w(who);
+  if (mu.is_none()) {
+    opt.muRule = MuRule::Unbounded;
+  } else if (py::isinstance<py::str>(mu)) {
+    const std::string rule = mu.cast<std::string>();
+    if (rule == "auto") opt.muRule = MuRule::Auto;
+    else if (rule == "unbounded" || rule == "inf") opt.muRule = MuRule::Unbounded;
+    else throw py::value_error(w + ": mu must be 'auto', 'unbounded', a number or an (H_c, W_c, C) array; got '" + rule + "'");
+  } else if (py::isinstance<py::float_>(mu) || py::isinstance<py::int_>(mu)) {
+    const double v = mu.cast<double>();
+    if (std::isinf(v) && v > 0) opt.muRule = MuRule::Unbounded;
+    else opt.muRule = MuRule::Fixed, opt.mu = v;
+  } else {
+    FloatArray ma = asFloatArray(mu, (w + ": mu").c_str());
+    ConstImageView mv = imageView(ma, (w + ": mu").c_str());
+    opt.muRule = MuRule::PerPixel;
+    opt.muMap = Image(mv.height, mv.width, mv.channels);
+    std::copy(mv.data, mv.data + mv.count(), opt.muMap.data());
+  }
+}
+
+void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const char* who) {
+  if (mode == "auto") opt.shiftMode = ShiftMode::Auto;
+  else if (mode == "average") opt.shiftMode = ShiftMode::Average;
+  else if (mode == "joint") opt.shiftMode = ShiftMode::Joint;
+  else throw py::value_error(std::string(who) + ": shift_mode must be 'auto', 'average' or 'joint', got '" + mode + "'");
+}
+
 void bindRecovery(py::module_& m) {
   m.def("prune_codes", [](Ltm& ltm, py::object Y, py::object L, double significance, double maxRssIncrease,
                           double massTolerance, int maxTerms, int weightBits, int threads, py::object progress) {
@@ -74,28 +103,8 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
         SparseRecoveryOptions opt;
-        if (mu.is_none()) {
-          opt.muRule = MuRule::Unbounded;
-        } else if (py::isinstance<py::str>(mu)) {
-          const std::string rule = mu.cast<std::string>();
-          if (rule == "auto") opt.muRule = MuRule::Auto;
-          else if (rule == "unbounded" || rule == "inf") opt.muRule = MuRule::Unbounded;
-          else throw py::value_error("recover_sparse: mu must be 'auto', 'unbounded', a number or an (H_c, W_c, C) array; got '" + rule + "'");
-        } else if (py::isinstance<py::float_>(mu) || py::isinstance<py::int_>(mu)) {
-          const double v = mu.cast<double>();
-          if (std::isinf(v) && v > 0) opt.muRule = MuRule::Unbounded;
-          else opt.muRule = MuRule::Fixed, opt.mu = v;
-        } else {
-          FloatArray ma = asFloatArray(mu, "recover_sparse: mu");
-          ConstImageView mv = imageView(ma, "recover_sparse: mu");
-          opt.muRule = MuRule::PerPixel;
-          opt.muMap = Image(mv.height, mv.width, mv.channels);
-          std::copy(mv.data, mv.data + mv.count(), opt.muMap.data());
-        }
-        if (shiftMode == "auto") opt.shiftMode = ShiftMode::Auto;
-        else if (shiftMode == "average") opt.shiftMode = ShiftMode::Average;
-        else if (shiftMode == "joint") opt.shiftMode = ShiftMode::Joint;
-        else throw py::value_error("recover_sparse: shift_mode must be 'auto', 'average' or 'joint', got '" + shiftMode + "'");
+        parseMu(mu, opt, "recover_sparse");
+        parseShiftMode(shiftMode, opt, "recover_sparse");
         opt.shift = shift;
         opt.coupled = coupled;
         opt.muScale = muScale;

@@ -85,27 +85,6 @@ SourceArg toSource(const py::object& obj, const char* what) {
   return s;
 }
 
-void parseMu(const py::object& mu, SparseRecoveryOptions& opt) {
-  if (mu.is_none()) {
-    opt.muRule = MuRule::Unbounded;
-  } else if (py::isinstance<py::str>(mu)) {
-    const std::string rule = mu.cast<std::string>();
-    if (rule == "auto") opt.muRule = MuRule::Auto;
-    else if (rule == "unbounded" || rule == "inf") opt.muRule = MuRule::Unbounded;
-    else throw py::value_error("recover_tiled: mu must be 'auto', 'unbounded', a number or an (H_c, W_c, C) array; got '" + rule + "'");
-  } else if (py::isinstance<py::float_>(mu) || py::isinstance<py::int_>(mu)) {
-    const double v = mu.cast<double>();
-    if (std::isinf(v) && v > 0) opt.muRule = MuRule::Unbounded;
-    else opt.muRule = MuRule::Fixed, opt.mu = v;
-  } else {
-    FloatArray ma = asFloatArray(mu, "recover_tiled: mu");
-    ConstImageView mv = imageView(ma, "recover_tiled: mu");
-    opt.muRule = MuRule::PerPixel;
-    opt.muMap = Image(mv.height, mv.width, mv.channels);
-    std::copy(mv.data, mv.data + mv.count(), opt.muMap.data());
-  }
-}
-
 }  // namespace
 
 void bindTiled(py::module_& m) {
@@ -181,12 +160,9 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
           opt.dictionary = std::make_shared<Dictionary>(dictionary.cast<const Dictionary&>());
           opt.sparse.tolerance = std::isnan(tolerance) ? 1e-8 : tolerance;
           opt.sparse.warmStart = warmStart;
-          parseMu(mu, opt.sparse);
+          parseMu(mu, opt.sparse, "recover_tiled");
           opt.sparse.shift = shift;
-          if (shiftMode == "auto") opt.sparse.shiftMode = ShiftMode::Auto;
-          else if (shiftMode == "average") opt.sparse.shiftMode = ShiftMode::Average;
-          else if (shiftMode == "joint") opt.sparse.shiftMode = ShiftMode::Joint;
-          else throw py::value_error("recover_tiled: shift_mode must be 'auto', 'average' or 'joint', got '" + shiftMode + "'");
+          parseShiftMode(shiftMode, opt.sparse, "recover_tiled");
           opt.sparse.coupled = coupled;
           opt.sparse.muScale = muScale;
           opt.sparse.prune = prune;
