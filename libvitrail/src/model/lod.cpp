@@ -13,30 +13,6 @@ namespace {
 int floorDiv2(int v) { return v >= 0 ? v / 2 : -((-v + 1) / 2); }
 int halfUp(int n) { return (n + 1) / 2; }
 
-// Row (x, y, c, s) as ν weights, `[w][w]`: the band's, or the decoded codes (cells a shifted
-// atom puts outside the light plane dropped, as Ltm::decode does).
-void rowWeights(const Ltm& t, int x, int y, int c, int s, float* dst) {
-  const BandGeometry& g = t.geometry();
-  const int nu = g.nu(), w = g.window();
-  if (t.kind() == LtmKind::Banded) {
-    const float* src = t.weights(x, y, c) + std::size_t(s) * nu;
-    std::copy(src, src + nu, dst);
-    return;
-  }
-  std::fill(dst, dst + nu, 0.f);
-  const Anchor a = g.anchor(x, y);
-  const int wd = t.atoms().window, o = t.atomOffset();
-  const std::size_t r = t.rowIndex(x, y, c, s);
-  for (const CodeTerm* e = t.termsBegin(r); e != t.termsEnd(r); ++e) {
-    const float* atom = t.atoms().atom(e->atom);
-    for (int i = 0; i < wd; ++i)
-      for (int j = 0; j < wd; ++j) {
-        const int wi = i + o + e->dy, wj = j + o + e->dx;
-        if (g.cellInside(a, wi, wj)) dst[wi * w + wj] += e->weight * atom[i * wd + j];
-      }
-  }
-}
-
 // The 2 × 2 block of fine pixels of coarse pixel (X, Y), clipped to the fine camera.
 struct Block {
   int x0, y0, x1, y1;  // [x0, x1) × [y0, y1)
@@ -102,7 +78,7 @@ Ltm coarsen(const Ltm& ltm, int threads) {
           const Anchor a = g.anchor(x, y);
           for (int c = 0; c < C; ++c)
             for (int s = 0; s < S; ++s) {
-              rowWeights(ltm, x, y, c, s, row.data());
+              ltm.decodeRow(x, y, c, s, row.data());
               float* dst = out.weights(X, Y, c) + std::size_t(s) * wc * wc;
               for (int i = 0; i < w; ++i)
                 for (int j = 0; j < w; ++j) {

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/model/ltm.h"
 
+#include <algorithm>
 #include <cmath>
 
 namespace vitrail {
@@ -104,29 +105,36 @@ Ltm Ltm::fromCodes(const BandGeometry& geometry, int channels, std::shared_ptr<c
   return t;
 }
 
+void Ltm::decodeRow(int x, int y, int c, int s, float* dst) const {
+  const int nu = geometry_.nu(), w = geometry_.window();
+  if (kind_ == LtmKind::Banded) {
+    const float* src = weights(x, y, c) + std::size_t(s) * nu;
+    std::copy(src, src + nu, dst);
+    return;
+  }
+  std::fill(dst, dst + nu, 0.f);
+  const Anchor a = geometry_.anchor(x, y);
+  const int wd = atoms_->window, o = atomOffset();
+  const std::size_t r = rowIndex(x, y, c, s);
+  for (const CodeTerm* e = termsBegin(r); e != termsEnd(r); ++e) {
+    const float* atom = atoms_->atom(e->atom);
+    for (int i = 0; i < wd; ++i)
+      for (int j = 0; j < wd; ++j) {
+        const int wi = i + o + e->dy, wj = j + o + e->dx;
+        if (geometry_.cellInside(a, wi, wj)) dst[wi * w + wj] += e->weight * atom[i * wd + j];
+      }
+  }
+}
+
 Ltm Ltm::decode() const {
   if (kind_ == LtmKind::Banded) return *this;
   Ltm out = zeros(geometry_, channels_, coupling_);
   out.metadata_ = metadata_;
-  const int w = geometry_.window(), wd = atoms_->window, o = atomOffset(), nu = geometry_.nu();
-  const int S = slots();
+  const int nu = geometry_.nu(), S = slots();
   for (int y = 0; y < geometry_.camera().height; ++y)
-    for (int x = 0; x < geometry_.camera().width; ++x) {
-      const Anchor a = geometry_.anchor(x, y);
+    for (int x = 0; x < geometry_.camera().width; ++x)
       for (int c = 0; c < channels_; ++c)
-        for (int s = 0; s < S; ++s) {
-          float* row = out.weights(x, y, c) + s * nu;
-          const std::size_t r = rowIndex(x, y, c, s);
-          for (const CodeTerm* e = termsBegin(r); e != termsEnd(r); ++e) {
-            const float* atom = atoms_->atom(e->atom);
-            for (int i = 0; i < wd; ++i)
-              for (int j = 0; j < wd; ++j) {
-                const int wi = i + o + e->dy, wj = j + o + e->dx;
-                if (geometry_.cellInside(a, wi, wj)) row[wi * w + wj] += e->weight * atom[i * wd + j];
-              }
-          }
-        }
-    }
+        for (int s = 0; s < S; ++s) decodeRow(x, y, c, s, out.weights(x, y, c) + s * nu);
   return out;
 }
 

@@ -17,29 +17,6 @@ namespace vitrail {
 
 namespace {
 
-// Row (x, y, c, s) as ν weights `[w][w]`, clipped to the light plane (as Ltm::decode).
-void rowWeights(const Ltm& t, int x, int y, int c, int s, float* dst) {
-  const BandGeometry& g = t.geometry();
-  const int nu = g.nu(), w = g.window();
-  if (t.kind() == LtmKind::Banded) {
-    const float* src = t.weights(x, y, c) + std::size_t(s) * nu;
-    std::copy(src, src + nu, dst);
-    return;
-  }
-  std::fill(dst, dst + nu, 0.f);
-  const Anchor a = g.anchor(x, y);
-  const int wd = t.atoms().window, o = t.atomOffset();
-  const std::size_t r = t.rowIndex(x, y, c, s);
-  for (const CodeTerm* e = t.termsBegin(r); e != t.termsEnd(r); ++e) {
-    const float* atom = t.atoms().atom(e->atom);
-    for (int i = 0; i < wd; ++i)
-      for (int j = 0; j < wd; ++j) {
-        const int wi = i + o + e->dy, wj = j + o + e->dx;
-        if (g.cellInside(a, wi, wj)) dst[wi * w + wj] += e->weight * atom[i * wd + j];
-      }
-  }
-}
-
 std::vector<std::uint64_t> startsFromCounts(const std::vector<std::uint32_t>& counts) {
   std::vector<std::uint64_t> starts(counts.size() + 1, 0);
   for (std::size_t r = 0; r < counts.size(); ++r) starts[r + 1] = starts[r] + counts[r];
@@ -89,7 +66,7 @@ Ltm fitTransmittance(const Ltm& ref, int threads) {
       const Anchor a = g.anchor(x, y);
       for (int c = 0; c < C; ++c)
         for (int s = 0; s < S; ++s) {
-          rowWeights(ref, x, y, c, s, row.data());
+          ref.decodeRow(x, y, c, s, row.data());
           double m = 0, mi = 0, mj = 0;
           int best = -1;
           for (int k = 0; k < nu; ++k) {
@@ -407,7 +384,7 @@ Ltm fitBanded(const Ltm& ref, int window, int threads) {
     for (int x = 0; x < g.camera().width; ++x)
       for (int c = 0; c < C; ++c)
         for (int s = 0; s < S; ++s) {
-          rowWeights(ref, x, y, c, s, row.data());
+          ref.decodeRow(x, y, c, s, row.data());
           double full = 0, kept = 0;
           for (int k = 0; k < nu; ++k) full += row[k];
           float* dst = out.weights(x, y, c) + std::size_t(s) * window * window;
@@ -440,7 +417,7 @@ Ltm fitCoded(const Ltm& ref, const Dictionary& dict, const CodingOptions& coding
     for (std::size_t r = r0; r < r0 + n; ++r) {
       const std::size_t s = r % S, c = (r / S) % C, p = r / (std::size_t(S) * C);
       const int x = int(p % g.camera().width), y = int(p / g.camera().width);
-      rowWeights(ref, x, y, int(c), int(s), signals.data() + (r - r0) * nu);
+      ref.decodeRow(x, y, int(c), int(s), signals.data() + (r - r0) * nu);
     }
     const std::vector<float> codes = encode(dict, signals.data(), std::int64_t(n), coding);
     for (std::size_t i = 0; i < n; ++i) {

@@ -91,6 +91,9 @@ class Ltm {
   LtmKind kind() const { return kind_; }
   /// The decoded, banded form (a copy for banded LTMs).
   Ltm decode() const;
+  /// Row (x, y, c, s) as ν weights `[w][w]` into `dst`: the band's row, or the row's codes
+  /// decoded, cells a shifted atom puts outside the light plane dropped (as `decode`).
+  void decodeRow(int x, int y, int c, int s, float* dst) const;
 
   const BandGeometry& geometry() const { return geometry_; }
   int channels() const { return channels_; }
