@@ -50,6 +50,7 @@ def main(argv=None):
     ap.add_argument("--significance", type=float, nargs="+", default=[0.0, 1.0, 2.0, 4.0, 8.0, 16.0])
     ap.add_argument("--chart", default="out/bench_code_size.png")
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--bits", type=int, nargs="+", default=[23, -1], help="weight mantissa bits to compare (-1: auto)")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", vitrail.VitrailWarning)
 
@@ -86,7 +87,8 @@ def main(argv=None):
     psnr0, snr0, rep0 = measure(full, "full")
     rows.append(("full (prune=False)", rep0, psnr0, snr0, 0.0))
     for sig in args.significance:
-        for bits in (23, 7):
+        for bits in args.bits:
+            bits = "auto" if bits == -1 else bits
             t0 = time.perf_counter()
             q = vitrail.prune_codes(full, Y, L, significance=sig, weight_bits=bits, threads=args.threads)
             dt = time.perf_counter() - t0

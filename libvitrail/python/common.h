@@ -143,6 +143,8 @@ auto runWithProgress(PyProgress& cb, Work&& work) {
 /// Sets `opt`'s mu rule from the Python `mu` argument of recover_sparse / recover_tiled: "auto",
 /// None / "unbounded" / inf, a number (fixed), or an (H_c, W_c, C) map. Errors start with `who`.
 void parseMu(const py::object& mu, SparseRecoveryOptions& opt, const char* who);
+/// `weight_bits`: "auto" (kAutoWeightBits) or an int in [0, 23]. Errors start with `who`.
+int parseWeightBits(const py::object& bits, const char* who);
 /// Sets `opt.shiftMode` from "auto", "average" or "joint". Errors start with `who`.
 void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const char* who);
 

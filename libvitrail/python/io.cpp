@@ -101,6 +101,7 @@ the metadata entries 'color_space' / 'units', else 'Linear Rec.709' / 'relative 
 }  // namespace
 
 void bindIo(py::module_& m) {
+  m.attr("FORMAT_VERSION") = kLtmFormatVersion;  // the newest vitrail:formatVersion read and written
   // Re-open the Ltm class bound by bindModel to add the file methods (bindModel runs first).
   auto ltm = py::reinterpret_borrow<py::class_<Ltm>>(m.attr("Ltm"));
   ltm.def("save", &saveImpl, py::arg("path"), py::kw_only(), py::arg("compression") = "zip",

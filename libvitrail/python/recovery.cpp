@@ -31,6 +31,17 @@ void parseMu(const py::object& mu, SparseRecoveryOptions& opt, const char* who) 
   }
 }
 
+int parseWeightBits(const py::object& bits, const char* who) {
+  if (py::isinstance<py::str>(bits)) {
+    if (bits.cast<std::string>() == "auto") return kAutoWeightBits;
+  } else if (py::isinstance<py::int_>(bits) && !py::isinstance<py::bool_>(bits)) {
+    const int b = bits.cast<int>();
+    if (b >= 0 && b <= 23) return b;
+  }
+  throw py::value_error(std::string(who) + ": weight_bits must be 'auto' or an int in [0, 23] (float32 mantissa bits), got " +
+                        std::string(py::repr(bits)));
+}
+
 void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const char* who) {
   if (mode == "auto") opt.shiftMode = ShiftMode::Auto;
   else if (mode == "average") opt.shiftMode = ShiftMode::Average;
@@ -40,7 +51,8 @@ void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const c
 
 void bindRecovery(py::module_& m) {
   m.def("prune_codes", [](Ltm& ltm, py::object Y, py::object L, double significance, double maxRssIncrease,
-                          double massTolerance, int maxTerms, int weightBits, int threads, py::object progress) {
+                          double massTolerance, bool keepMass, int maxTerms, py::object weightBits, int threads,
+                          py::object progress) {
         FloatArray ya = asFloatArray(Y, "prune_codes: Y"), la = asFloatArray(L, "prune_codes: L");
         ConstStackView yv = stackView(ya, "prune_codes: Y (observations)");
         ConstStackView lv = stackView(la, "prune_codes: L (illuminations)");
@@ -48,8 +60,9 @@ void bindRecovery(py::module_& m) {
         opt.significance = significance;
         opt.maxRssIncrease = maxRssIncrease;
         opt.massTolerance = massTolerance;
+        opt.keepMass = keepMass;
         opt.maxTerms = maxTerms;
-        opt.weightBits = weightBits;
+        opt.weightBits = parseWeightBits(weightBits, "prune_codes");
         opt.threads = threads;
         PyProgress cb(progress);
         opt.progress = cb.get();
@@ -59,13 +72,16 @@ void bindRecovery(py::module_& m) {
       },
       py::arg("ltm"), py::arg("Y"), py::arg("L"), py::kw_only(), py::arg("significance") = CodePruningOptions{}.significance,
       py::arg("max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
-      py::arg("mass_tolerance") = CodePruningOptions{}.massTolerance, py::arg("max_terms") = 0,
-      py::arg("weight_bits") = CodePruningOptions{}.weightBits, py::arg("threads") = 0, py::arg("progress") = py::none(),
+      py::arg("mass_tolerance") = CodePruningOptions{}.massTolerance,
+      py::arg("keep_mass") = CodePruningOptions{}.keepMass, py::arg("max_terms") = 0,
+      py::arg("weight_bits") = "auto", py::arg("threads") = 0, py::arg("progress") = py::none(),
       R"doc(Compact codes: a new coded Ltm whose rows are pruned by backward elimination against the data
 (Y, L) they were recovered from, each removal an F-test (RSS increase <= significance x the row's noise
 variance, total <= max_rss_increase x the full fit's RSS, each slot's mass within mass_tolerance
 standard errors of the full fit's), the kept terms refit by non-negative least
-squares; max_terms forces removals; weights rounded to weight_bits mantissa bits (23 = exact).
+squares; max_terms forces removals; weights rounded to weight_bits mantissa bits: 'auto' (per row the
+fewest, 3 to 10, whose rounding the data cannot see: RSS +<= 1 x noise variance, each mass moved
+<= 0.15 standard error; metadata mean_weight_bits) or a fixed int (23 = exact).
 The result's metadata records pruned_* figures.)doc");
   m.def("prune_codes_by_weight", [](Ltm& ltm, int maxTerms, int weightBits) {
         Ltm out = ltm;
@@ -98,7 +114,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
   m.def("recover_sparse", [](py::object Y, py::object L, const BandGeometry& g, const Dictionary& dict,
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
                              int threads, double tolerance, bool warmStart, bool prune, double pruneSignificance,
-                             double pruneMaxRssIncrease, int maxTerms, int weightBits, py::object progress) {
+                             double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -115,7 +131,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
         opt.pruning.significance = pruneSignificance;
         opt.pruning.maxRssIncrease = pruneMaxRssIncrease;
         opt.pruning.maxTerms = maxTerms;
-        opt.pruning.weightBits = weightBits;
+        opt.pruning.weightBits = parseWeightBits(weightBits, "recover_sparse");
         PyProgress cb(progress);
         opt.progress = cb.get();
         return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
@@ -126,7 +142,7 @@ metadata reports under-determination (P <= nu), solver outcomes and warnings.)do
       py::arg("prune") = SparseRecoveryOptions{}.prune,
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
-      py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = CodePruningOptions{}.weightBits,
+      py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 

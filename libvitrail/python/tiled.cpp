@@ -138,7 +138,7 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
          const std::string& method, py::object dictionary, int tile, bool resume, const std::string& scratch,
          int threads, py::object progress, double tolerance, bool warmStart, py::object mu, int shift,
          const std::string& shiftMode, bool coupled, double muScale, bool prune, double pruneSignificance,
-         double pruneMaxRssIncrease, int maxTerms, int weightBits, const std::string& compression, const std::string& colorSpace,
+         double pruneMaxRssIncrease, int maxTerms, py::object weightBits, const std::string& compression, const std::string& colorSpace,
          const std::string& units) {
         SourceArg ys = toSource(observations, "recover_tiled: observations");
         SourceArg ls = toSource(illuminations, "recover_tiled: illuminations");
@@ -169,7 +169,7 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
           opt.sparse.pruning.significance = pruneSignificance;
           opt.sparse.pruning.maxRssIncrease = pruneMaxRssIncrease;
           opt.sparse.pruning.maxTerms = maxTerms;
-          opt.sparse.pruning.weightBits = weightBits;
+          opt.sparse.pruning.weightBits = parseWeightBits(weightBits, "recover_tiled");
         } else {
           throw py::value_error("recover_tiled: method must be 'banded' or 'sparse', got '" + method + "'");
         }
@@ -205,7 +205,7 @@ light plane), and 'geometry', an affine BandGeometry taking tile pixel (i, j) to
       py::arg("prune") = SparseRecoveryOptions{}.prune,
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
-      py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = CodePruningOptions{}.weightBits,
+      py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
       py::arg("compression") = "zip", py::arg("color_space") = "", py::arg("units") = "",
       R"doc(Tiled, out-of-core recovery into an LTM file, resumable (see vitrail.recover_tiled).)doc");
 }

@@ -60,6 +60,7 @@ from ._vitrail import (  # noqa: F401  (the l1-ball solver of eqs. 10-12 and its
 from . import simulate  # noqa: F401,E402  (procedural glass, illumination ensembles, noise)
 
 from ._vitrail import (  # noqa: F401  (LTM and dictionary files, OpenEXR)
+    FORMAT_VERSION,
     inspect,
     load,
     load_dictionary_exr,
@@ -117,7 +118,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
                    shift_mode: str = "auto", coupled: bool = False, mu_scale: float = 1.0,
                    threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, prune: bool = True,
                    prune_significance: float = 8.0, prune_max_rss_increase: float = 1.0, max_terms: int = 0,
-                   weight_bits: int = 7, progress=None) -> Ltm:
+                   weight_bits: int | str = "auto", progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
     Parameters
@@ -168,7 +169,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         spectrally flat light, accepting that the incident light's colour is not modelled.
     prune : bool
         Compact codes (default): each row is then pruned by backward elimination on the same
-        data and its kept terms refit (see :func:`prune_codes`); about 40% of the terms remain
+        data and its kept terms refit (see :func:`prune_codes`); about half of the terms remain
         and relit PSNR does not drop. ``prune_significance``, ``prune_max_rss_increase``,
         ``max_terms`` and ``weight_bits`` are :func:`prune_codes`' ``significance``,
         ``max_rss_increase``, ``max_terms`` and ``weight_bits``. ``prune=False`` keeps the
@@ -190,7 +191,7 @@ __all__ = [
 __all__ += ["ColorConfig", "ColorProcessor", "convert_colorspace", "to_display", "recover_sparse"]
 __all__ += ["Dictionary", "lasso_homotopy", "learn_dictionary", "load_dictionary", "save_dictionary", "training_set"]
 __all__ += ["simulate"]
-__all__ += ["inspect", "load", "load_dictionary_exr", "load_ltm", "load_region", "save_dictionary_exr", "save_ltm"]
+__all__ += ["FORMAT_VERSION", "inspect", "load", "load_dictionary_exr", "load_ltm", "load_region", "save_dictionary_exr", "save_ltm"]
 __all__ += ["L1BallSolver", "factored_gram", "l1ball", "l1ball_factored", "l1ball_gram", "nn_lasso", "nn_lasso_gram"]
 
 from .baselines import Compactness, compactness, recover_block_sparse, recover_l1l2  # noqa: E402,F401  (Fig. 17)

@@ -549,8 +549,10 @@ TEST(LtmFile, MalformedFilesGiveFormatError) {
     expectFormatError(bad, "wrong magic");
     writeBytes(bad, "P6\n4 4\n255\n" + std::string(48, '\x7f'));
     expectFormatError(bad, "a PPM");
-    writeBytes(bad, withInt(*src, "vitrail:formatVersion", 2));
-    expectFormatError(bad, "formatVersion 2");
+    writeBytes(bad, withInt(*src, "vitrail:formatVersion", kLtmFormatVersion + 1));
+    expectFormatError(bad, "formatVersion 3");
+    writeBytes(bad, withInt(*src, "vitrail:formatVersion", 0));
+    expectFormatError(bad, "formatVersion 0");
     writeBytes(bad, patched(*src, "vitrail:formatVersion", "vitrail:formatVersioN"));
     expectFormatError(bad, "no formatVersion (a plain EXR)");
     writeBytes(bad, patched(*src, "vitrail:window", "vitrail:wiNdow"));
@@ -601,6 +603,58 @@ TEST(LtmFile, MalformedFilesGiveFormatError) {
       caught += loadOrFormatError(bad) > 0;
     }
   std::printf("[ info ] %d of %d corrupted files rejected (the others decoded to valid LTMs)\n", caught, runs);
+}
+
+// Version 1 stored atom k itself as HALF (K ≤ 2048) and the weights as FLOAT. A version-2 file
+// with UINT atoms (K > 1024) and FLOAT weights has exactly that layout: marked version 1 it must
+// load the same. Marked version 1, a file with HALF (1024 + k) atoms must be refused, not misread.
+TEST(LtmFile, Version1CodedFilesStillLoad) {
+  TempDir dir;
+  std::mt19937 rng(12);
+  const BandGeometry g({6, 5}, {3, 3}, 5);
+  const Ltm wide = randomCoded(g, 3, Coupling::PerChannel, randomAtoms(1100, 3, rng), 4, rng);
+  const Ltm small = randomCoded(g, 3, Coupling::PerChannel, randomAtoms(12, 3, rng), 4, rng);
+  saveLtm(wide, dir.file("wide.exr"));
+  saveLtm(small, dir.file("small.exr"));
+  EXPECT_EQ(inspectLtm(dir.file("wide.exr")).formatVersion, kLtmFormatVersion);
+  detail::setSkipHeaderChecksumForTesting(true);  // the version is signed like every attribute
+  writeBytes(dir.file("v1.exr"), withInt(readBytes(dir.file("wide.exr")), "vitrail:formatVersion", 1));
+  writeBytes(dir.file("bad.exr"), withInt(readBytes(dir.file("small.exr")), "vitrail:formatVersion", 1));
+  EXPECT_EQ(inspectLtm(dir.file("v1.exr")).formatVersion, 1);
+  expectSameCodes(wide, loadLtm(dir.file("v1.exr")));
+  EXPECT_THROW(loadLtm(dir.file("bad.exr")), FormatError);
+  detail::setSkipHeaderChecksumForTesting(false);
+}
+
+// A streamed header that promises half weights refuses a strip whose weight is not one (it
+// would be lost), naming the pixel.
+TEST(LtmFile, StreamedHalfWeightsRefuseOtherWeights) {
+  TempDir dir;
+  std::mt19937 rng(13);
+  const BandGeometry g({8, 6}, {4, 3}, 5);
+  Ltm c = randomCoded(g, 1, Coupling::PerChannel, randomAtoms(12, 3, rng), 3, rng);
+  std::vector<CodeTerm> terms = c.terms();
+  for (CodeTerm& t : terms) t.weight = std::ldexp(std::round(std::ldexp(t.weight, 10)), -10);  // k / 1024: halves
+  const Ltm half = Ltm::fromCodes(g, 1, c.atomSet(), c.rowStarts(), terms);
+  LtmStreamHeader header = streamHeaderOf(half);
+  ASSERT_TRUE(header.halfWeights);
+  const auto stripsOf = [&](const Ltm& src) {
+    return [&src, g](int y0, int y1) {
+      std::vector<std::uint64_t> rs{0};
+      std::vector<CodeTerm> t;
+      for (int y = y0; y < y1; ++y)
+        for (int x = 0; x < g.camera().width; ++x) {
+          const std::size_t r = src.rowIndex(x, y, 0);
+          t.insert(t.end(), src.termsBegin(r), src.termsEnd(r));
+          rs.push_back(t.size());
+        }
+      return Ltm::fromCodes(cropGeometry(g, 0, y0, g.camera().width, y1 - y0), 1, src.atomSet(), rs, t);
+    };
+  };
+  saveLtmStreamed(header, stripsOf(half), dir.file("half.exr"));
+  expectSameCodes(half, loadLtm(dir.file("half.exr")));
+  EXPECT_THROW(saveLtmStreamed(header, stripsOf(c), dir.file("float.exr")), InvalidArgument);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("float.exr")));
 }
 
 TEST(LtmFile, CodedFileIsAtMostAnEighthOfTheFloatBand) {

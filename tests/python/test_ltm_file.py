@@ -71,6 +71,45 @@ def test_coded_round_trip_is_bit_exact(tmp_path, rng, coupled):
     assert np.array_equal(back.relight(light), ltm.relight(light))
 
 
+def _with_weights(ltm, weight):
+    c = ltm.codes()
+    return vitrail.Ltm.from_codes(c["atoms"], c["row_start"], c["atom"], c["dx"], c["dy"], weight, ltm.geometry,
+                                  ltm.channels, ltm.coupling == "coupled")
+
+
+def _channel_types(path):
+    return dict(ch.split(":") for ch in vitrail.inspect(str(path))["parts"][0]["channels"])
+
+
+@pytest.mark.parametrize("atoms", [7, 1100], ids=["half-atoms", "uint-atoms"])
+def test_half_weights_are_stored_as_half_and_round_trip(tmp_path, rng, atoms):
+    """Weights that are all half floats (as compact codes' rounded weights are) go to a HALF
+    channel, losslessly; one weight off the half grid keeps the whole part FLOAT."""
+    g = vitrail.BandGeometry(camera_size=(13, 9), light_size=(7, 5), window=5)
+    ltm = random_codes(g, 3, rng, atoms=atoms)
+    w16 = ltm.codes()["weight"].astype(np.float16).astype(np.float32)
+    assert not np.array_equal(w16, ltm.codes()["weight"])  # the random weights were not half floats
+    half = _with_weights(ltm, w16)
+    half.save(str(tmp_path / "half.exr"))
+    assert vitrail.inspect(str(tmp_path / "half.exr"))["format_version"] == 2
+    types = _channel_types(tmp_path / "half.exr")
+    assert types["weight"] == "half" and types["atom"] == ("half" if atoms <= 1024 else "uint")
+    back = vitrail.load(str(tmp_path / "half.exr"))
+    assert_same_codes(half, back)
+    light = rng.random((5, 7, 3), dtype=np.float32)
+    assert np.array_equal(back.relight(light), half.relight(light))
+    region = vitrail.load_region(str(tmp_path / "half.exr"), 3, 2, 6, 5)
+    assert np.array_equal(region.decode().band(), back.decode().band()[2:7, 3:9])
+
+    off = w16.copy()
+    off[len(off) // 2] = np.nextafter(off[len(off) // 2], np.float32(1))
+    mixed = _with_weights(ltm, off)
+    mixed.save(str(tmp_path / "mixed.exr"))
+    assert _channel_types(tmp_path / "mixed.exr")["weight"] == "float"
+    assert_same_codes(mixed, vitrail.load(str(tmp_path / "mixed.exr")))
+    assert os.path.getsize(tmp_path / "half.exr") < os.path.getsize(tmp_path / "mixed.exr")
+
+
 def test_metadata_round_trip_keeps_types(tmp_path, rng):
     g = vitrail.BandGeometry(camera_size=(4, 3), light_size=(4, 3), window=3)
     ltm = random_codes(g, 1, rng)
@@ -116,7 +155,7 @@ def test_inspect_reads_the_headers(tmp_path, rng):
     ltm.set_metadata("color_space", "ACEScg")
     ltm.save(tmp_path / "c.exr")
     info = vitrail.inspect(tmp_path / "c.exr")
-    assert info["kind"] == "coded" and info["format_version"] == 1
+    assert info["kind"] == "coded" and info["format_version"] == vitrail.FORMAT_VERSION == 2
     assert info["geometry"] == g and tuple(info["affine"]) == (0.5, 0, 0.25, 0, 0.5, 0)
     assert info["camera_size"] == (16, 12) and info["light_size"] == (8, 6) and info["window"] == 5
     assert info["channels"] == 3 and info["coupling"] == "coupled"
@@ -223,7 +262,7 @@ def _corpus(tmp_path, rng, make_ltm):
             out.append((f"{label}-truncated-{cut}", data[:cut]))
         out.append((f"{label}-wrong-magic", b"\x76\x2f\x31\x00" + data[4:]))
         out.append((f"{label}-version-1", data[:4] + b"\x01" + data[5:]))
-        out.append((f"{label}-format-version-2", _int_attr(data, "vitrail:formatVersion", 2)))
+        out.append((f"{label}-format-version-3", _int_attr(data, "vitrail:formatVersion", 3)))
         out.append((f"{label}-format-version-0", _int_attr(data, "vitrail:formatVersion", 0)))
         out.append((f"{label}-no-format-version", data.replace(b"vitrail:formatVersion", b"vitrail:formatVersioN", 1)))
         out.append((f"{label}-no-window", data.replace(b"vitrail:window\0", b"vitrail:wiNdow\0", 1)))

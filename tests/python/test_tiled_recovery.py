@@ -123,6 +123,9 @@ def test_sparse_tiled_equals_whole_image(tmp_path, mu, prune):
         fit = [np.sum((np.stack([t.relight(l) for l in L]) - Y) ** 2) for t in (tiled, whole)]
         assert abs(fit[0] - fit[1]) <= 1e-3 * fit[1]
         assert tiled.metadata["pruned_terms_before"] > len(tiled.codes()["weight"])
+    # Compact codes' rounded weights are half floats: the streamed file stores them as HALF.
+    channels = dict(ch.split(":") for ch in vitrail.inspect(str(tmp_path / "t.exr"))["parts"][0]["channels"])
+    assert channels["weight"] == ("half" if prune else "float")
     assert tiled.metadata["mu_rule"] == whole.metadata["mu_rule"]
     assert tiled.metadata["prune"] == whole.metadata["prune"]
     if mu == "auto":

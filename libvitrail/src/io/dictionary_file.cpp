@@ -124,7 +124,7 @@ void saveDictionaryExr(const Dictionary& dict, const std::string& path, const Lt
   require(o.mosaicTile >= 1 && o.mosaicTile <= 1024, op, ": mosaicTile must be in [1, 1024], got ", o.mosaicTile);
   require(dict.window() <= 1023, op, ": atoms wider than 1023 cells are not supported");
   Imf::Header h = atomMosaicHeader(dict.size(), dict.window(), o);
-  h.insert("vitrail:formatVersion", Imf::IntAttribute(kLtmFormatVersion));
+  h.insert("vitrail:formatVersion", Imf::IntAttribute(kLtmBaseFormatVersion));
   h.insert("vitrail:libraryVersion", Imf::StringAttribute(version()));
   h.insert("vitrail:kind", Imf::StringAttribute("dictionary"));
   h.insert("vitrail:history", Imf::StringAttribute(historyText(dict.history())));

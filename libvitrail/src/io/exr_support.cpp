@@ -383,9 +383,9 @@ ExrProbe probeExr(FileReader& file, const char* op) {
     fail("not a VITRAIL file (no vitrail:formatVersion attribute: an ordinary OpenEXR image?)");
   if (fv->second.type != "int" || fv->second.value.size() != 4) fail("vitrail:formatVersion is not an int");
   const int formatVersion = le32(fv->second.value, 0);
-  if (formatVersion != kLtmFormatVersion)
-    fail(detail::concat("unsupported vitrail:formatVersion ", formatVersion, " (this library reads version ",
-                        kLtmFormatVersion, ")"));
+  if (formatVersion < kLtmBaseFormatVersion || formatVersion > kLtmFormatVersion)
+    fail(detail::concat("unsupported vitrail:formatVersion ", formatVersion, " (this library reads versions ",
+                        kLtmBaseFormatVersion, " to ", kLtmFormatVersion, ")"));
 
   // Every part's vitrail: attributes and data window are signed (see signHeader).
   for (std::size_t p = 0; p < probe.parts.size(); ++p) {

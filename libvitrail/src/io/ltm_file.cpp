@@ -58,8 +58,12 @@ std::vector<BandChannel> bandChannels(int channels, Coupling coupling) {
   return out;
 }
 
-/// Dictionaries of at most this many atoms store atom indices as HALF (exact integers).
-constexpr int kHalfAtoms = 2048;
+/// Version 2: dictionaries of at most this many atoms store atom k as the HALF 1024 + k. Every
+/// half in [1024, 2048) is an integer and they share one exponent, so the high byte is constant
+/// and ZIP sees only the index bits (plain k as HALF spreads them over both bytes: 8% more
+/// bytes for the codes). Version 1 stored k itself as HALF for K ≤ 2048.
+constexpr int kHalfAtomOffset = 1024;
+constexpr int kHalfAtomsV1 = 2048;
 
 const char* couplingName(Coupling c) { return c == Coupling::Coupled ? "coupled" : "per-channel"; }
 
@@ -92,7 +96,8 @@ Imf::Header partHeader(const char* name, const std::string& type, int width, int
 void addGlobalAttributes(Imf::Header& h, const LtmStreamHeader& d, const LtmFileOptions& o, const char* op) {
   const BandGeometry& g = d.geometry;
   const bool coded = d.kind == LtmKind::Coded;
-  h.insert("vitrail:formatVersion", Imf::IntAttribute(kLtmFormatVersion));
+  h.insert("vitrail:formatVersion",
+           Imf::IntAttribute(coded ? kLtmFormatVersion : kLtmBaseFormatVersion));
   h.insert("vitrail:libraryVersion", Imf::StringAttribute(version()));
   h.insert("vitrail:kind", Imf::StringAttribute(coded ? "coded" : "banded"));
   h.insert("vitrail:cameraWidth", Imf::IntAttribute(g.camera().width));
@@ -177,8 +182,8 @@ void writeCodes(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const S
   std::vector<unsigned> counts(px);
   std::vector<char*> pAtom(px), pDx(px), pDy(px), pRow(px), pWeight(px);
   std::vector<unsigned> atom, row;
-  std::vector<Imath::half> atomHalf, dx, dy;
-  const bool halfAtoms = d.atoms->count <= kHalfAtoms;
+  std::vector<Imath::half> atomHalf, dx, dy, weightHalf;
+  const bool halfAtoms = d.atoms->count <= kHalfAtomOffset;
   Imf::DeepFrameBuffer fb;
   const std::size_t ps = sizeof(char*), ys = sizeof(char*) * std::size_t(W);
   fb.insertSampleCountSlice(Imf::Slice(Imf::UINT, reinterpret_cast<char*>(counts.data()), sizeof(unsigned),
@@ -191,9 +196,13 @@ void writeCodes(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const S
                                  0.0, false, true));
   fb.insert("row", Imf::DeepSlice(Imf::UINT, reinterpret_cast<char*>(pRow.data()), ps, ys, sizeof(unsigned), 1, 1,
                                   0.0, false, true));
-  // Weights straight from the CodeTerms (stride sizeof(CodeTerm)): no copy, bit-exact.
-  fb.insert("weight", Imf::DeepSlice(Imf::FLOAT, reinterpret_cast<char*>(pWeight.data()), ps, ys, sizeof(CodeTerm),
-                                     1, 1, 0.0, false, true));
+  // Float weights straight from the CodeTerms (stride sizeof(CodeTerm)): no copy, bit-exact.
+  if (d.halfWeights)
+    fb.insert("weight", Imf::DeepSlice(Imf::HALF, reinterpret_cast<char*>(pWeight.data()), ps, ys,
+                                       sizeof(Imath::half), 1, 1, 0.0, false, true));
+  else
+    fb.insert("weight", Imf::DeepSlice(Imf::FLOAT, reinterpret_cast<char*>(pWeight.data()), ps, ys,
+                                       sizeof(CodeTerm), 1, 1, 0.0, false, true));
   part.setFrameBuffer(fb);
   for (int ty = 0; ty < part.numYTiles(); ++ty) {
     const int y0 = ty * th, y1 = std::min(H, y0 + th);
@@ -210,6 +219,7 @@ void writeCodes(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const S
     row.assign(n, 0);
     dx.assign(n, Imath::half(0.f));
     dy.assign(n, Imath::half(0.f));
+    if (d.halfWeights) weightHalf.assign(n, Imath::half(0.f));
     for (int y = y0; y < y1; ++y)
       for (int x = 0; x < W; ++x) {
         const std::size_t r0 = strip.rowIndex(x, y - offset, 0), p = std::size_t(y - y0) * W + x;
@@ -219,17 +229,20 @@ void writeCodes(Imf::MultiPartOutputFile& out, const LtmStreamHeader& d, const S
         counts[p] = unsigned(count);
         for (int k = 0; k < CS; ++k)
           for (std::uint64_t e = rs[r0 + k]; e < rs[r0 + k + 1]; ++e) {
-            if (halfAtoms) atomHalf[e - e0] = Imath::half(float(terms[e].atom));
+            if (halfAtoms) atomHalf[e - e0] = Imath::half(float(kHalfAtomOffset + terms[e].atom));
             else atom[e - e0] = terms[e].atom;
             dx[e - e0] = Imath::half(float(terms[e].dx));
             dy[e - e0] = Imath::half(float(terms[e].dy));
             row[e - e0] = unsigned(k);
+            if (d.halfWeights) weightHalf[e - e0] = Imath::half(terms[e].weight);  // exact: checked before
           }
         pAtom[p] = halfAtoms ? reinterpret_cast<char*>(atomHalf.data() + first) : reinterpret_cast<char*>(atom.data() + first);
         pDx[p] = reinterpret_cast<char*>(dx.data() + first);
         pDy[p] = reinterpret_cast<char*>(dy.data() + first);
         pRow[p] = reinterpret_cast<char*>(row.data() + first);
-        pWeight[p] = const_cast<char*>(reinterpret_cast<const char*>(&(terms + (count ? rs[r0] : 0))->weight));
+        pWeight[p] = d.halfWeights
+                         ? reinterpret_cast<char*>(weightHalf.data() + first)
+                         : const_cast<char*>(reinterpret_cast<const char*>(&(terms + (count ? rs[r0] : 0))->weight));
       }
     part.writeTiles(0, part.numXTiles() - 1, ty, ty);
   }
@@ -269,12 +282,11 @@ void writeLtmFile(const LtmStreamHeader& d, const StripAccess& strips, const std
     headers.push_back(std::move(h));
   } else {
     Imf::Header h = partHeader("codes", Imf::DEEPTILE, g.camera().width, g.camera().height, o.codeTile, o);
-    // HALF holds every integer up to 2048 exactly and compresses better than UINT.
-    h.channels().insert("atom", Imf::Channel(d.atoms->count <= kHalfAtoms ? Imf::HALF : Imf::UINT));
+    h.channels().insert("atom", Imf::Channel(d.atoms->count <= kHalfAtomOffset ? Imf::HALF : Imf::UINT));
     h.channels().insert("dx", Imf::Channel(Imf::HALF));
     h.channels().insert("dy", Imf::Channel(Imf::HALF));
     h.channels().insert("row", Imf::Channel(Imf::UINT));
-    h.channels().insert("weight", Imf::Channel(Imf::FLOAT));
+    h.channels().insert("weight", Imf::Channel(d.halfWeights ? Imf::HALF : Imf::FLOAT));
     addGlobalAttributes(h, d, o, op);
     const AtomSet& a = *d.atoms;
     Imf::Header dh = atomMosaicHeader(a.count, a.window, o);
@@ -336,9 +348,15 @@ LtmStreamHeader streamHeaderOf(const Ltm& ltm) {
   if (ltm.kind() == LtmKind::Coded) {
     d.atoms = ltm.atomSet();
     d.terms = ltm.terms().size();
+    d.halfWeights = weightsFitHalf(ltm.terms());
   }
   d.metadata = ltm.metadata();
   return d;
+}
+
+bool weightsFitHalf(const std::vector<CodeTerm>& terms) {
+  return std::all_of(terms.begin(), terms.end(),
+                     [](const CodeTerm& t) { return float(Imath::half(t.weight)) == t.weight; });
 }
 
 void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
@@ -380,6 +398,16 @@ void saveLtmStreamed(const LtmStreamHeader& d, const LtmStripSource& source, con
       require(&a == d.atoms.get() || (a.count == d.atoms->count && a.window == d.atoms->window && a.atoms == d.atoms->atoms),
               op, ": the strip of rows [", y0, ", ", y1, ") refers to other atoms than the header");
       terms += strip.terms().size();
+      // A weight that is not a half float would be lost in a HALF channel.
+      if (d.halfWeights && !weightsFitHalf(strip.terms()))
+        for (int y = y0; y < y1; ++y)
+          for (int x = 0; x < W; ++x) {
+            const std::size_t r0 = strip.rowIndex(x, y - y0, 0);
+            const int CS = d.channels * (d.coupling == Coupling::Coupled ? d.channels : 1);
+            for (const CodeTerm* e = strip.termsBegin(r0); e != strip.termsEnd(r0 + CS - 1); ++e)
+              require(float(Imath::half(e->weight)) == e->weight, op, ": weight ", e->weight, " of camera pixel (",
+                      x, ", ", y, ") is not a half float, but the header declared half weights");
+          }
     }
     nextRow = y1;
     offset = y0;
@@ -399,6 +427,7 @@ void saveLtmStreamed(const LtmStreamHeader& d, const LtmStripSource& source, con
 namespace {
 
 struct LtmHeader {
+  int formatVersion = 0;
   std::string kind;
   std::optional<BandGeometry> geometry;
   int channels = 0;
@@ -421,6 +450,7 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
   const Imf::Header& h = in.header(0);
   HeaderReader hr(h, op, path, h.hasName() ? h.name() : std::string("0"));
   LtmHeader out;
+  out.formatVersion = hr.integer("vitrail:formatVersion");  // in range: probeExr checked it
   out.kind = hr.text("vitrail:kind");
   out.libraryVersion = hr.textOr("vitrail:libraryVersion", "");
   out.metadata = readMetadata(h);
@@ -473,12 +503,15 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
   if (out.kind == "banded") {
     for (const auto& c : bandChannels(out.channels, out.coupling)) want.emplace_back(c.name, Imf::FLOAT);
   } else {
+    // atom: HALF or UINT (the HALF range is checked against K below); weight: version 2 may
+    // store exact half weights as HALF.
     const Imf::Channel* a = d.channels().findChannel("atom");
+    const Imf::Channel* wt = d.channels().findChannel("weight");
     want = {{"atom", a && a->type == Imf::HALF ? Imf::HALF : Imf::UINT},
             {"dx", Imf::HALF},
             {"dy", Imf::HALF},
             {"row", Imf::UINT},
-            {"weight", Imf::FLOAT}};
+            {"weight", out.formatVersion >= 2 && wt && wt->type == Imf::HALF ? Imf::HALF : Imf::FLOAT}};
   }
   int n = 0;
   for (auto it = d.channels().begin(); it != d.channels().end(); ++it) ++n;
@@ -501,6 +534,10 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
     if (out.atomWindow < 1 || out.atomWindow > w || out.atomWindow % 2 == 0 || out.maxShift != (w - out.atomWindow) / 2)
       hr.fail(detail::concat("atom window ", out.atomWindow, " and shift ", out.maxShift, " do not fit window ", w));
     if (out.atomCount < 1 || out.atomCount > 65536) hr.fail(detail::concat("invalid atom count ", out.atomCount));
+    const int halfLimit = out.formatVersion >= 2 ? kHalfAtomOffset : kHalfAtomsV1;
+    if (d.channels().findChannel("atom")->type == Imf::HALF && out.atomCount > halfLimit)
+      hr.fail(detail::concat("HALF atom indices cannot address ", out.atomCount, " atoms (at most ", halfLimit,
+                             " in version ", out.formatVersion, ")"));
     if (out.termCount < 0) hr.fail("negative vitrail:termCount");
     const Imf::Header& dh = in.header(1);
     HeaderReader dr(dh, op, path, "dictionary");
@@ -597,6 +634,7 @@ Codes readCodes(Imf::MultiPartInputFile& in, const LtmHeader& hd, Region r, File
   std::vector<Imath::half> atomHalf, dx, dy;
   const Imf::Channel* atomChannel = part.header().channels().findChannel("atom");
   const bool halfAtoms = atomChannel && atomChannel->type == Imf::HALF;
+  const int atomOffset = hd.formatVersion >= 2 ? kHalfAtomOffset : 0;  // HALF atoms hold offset + k
   std::vector<float> weight;
   std::vector<char*> pAtom, pDx, pDy, pRow, pWeight;
   struct Chunk {
@@ -668,9 +706,10 @@ Codes readCodes(Imf::MultiPartInputFile& in, const LtmHeader& hd, Region r, File
             const float fx = dx[e], fy = dy[e];
             unsigned k = 0;
             if (halfAtoms) {
-              const float fa = atomHalf[e];
-              if (!(fa >= 0.f && fa <= 2048.f) || fa != std::floor(fa))
-                fail(x, y, detail::concat("atom index ", fa, " is not a small non-negative integer"));
+              const float fa = float(atomHalf[e]) - float(atomOffset);
+              if (!(fa >= 0.f && fa < float(kHalfAtomsV1)) || fa != std::floor(fa))
+                fail(x, y, detail::concat("atom index ", fa, " (stored ", float(atomHalf[e]), " = ", atomOffset,
+                                          " + index) is not a small non-negative integer"));
               k = unsigned(fa);
             } else {
               k = atom[e];
@@ -781,7 +820,7 @@ LtmFileInfo inspectLtm(const std::string& path) {
     info.path = path;
     info.fileBytes = file.size();
     info.headerBytes = probe.tablesEnd;
-    info.formatVersion = kLtmFormatVersion;
+    info.formatVersion = hd.formatVersion;
     info.kind = hd.kind;
     info.libraryVersion = hd.libraryVersion;
     info.geometry = hd.geometry;

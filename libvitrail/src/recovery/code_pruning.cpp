@@ -164,6 +164,38 @@ void removeFromInverse(Eigen::MatrixXd& inv, int j) {
   inv.conservativeResize(n - 1, n - 1);
 }
 
+// Automatic weight precision (weightBits < 0): the fewest mantissa bits in [kAutoBitsMin,
+// kAutoBitsMax] whose rounding the row's data cannot see. At most 10 bits, so that every
+// rounded weight is a half float and the file stores it in 2 bytes.
+constexpr int kAutoBitsMin = 3, kAutoBitsMax = 10;
+// "Cannot see": the RSS rises by at most kRoundingRss σ̂² (what one noise draw moves it by, which
+// no F-test could tell) and no slot's mass moves by more than kRoundingMass of its standard
+// error (+2% of the mass's error variance). Measured: the mass bound keeps a 64² homogeneous
+// slab (relit at 59 dB) within 0.01 dB of unrounded weights, where 7 fixed bits cost 0.85 dB.
+constexpr double kRoundingRss = 1.0, kRoundingMass = 0.15;
+
+// Whether rounding the kept (term, weight) pairs to `bits` mantissa bits is invisible. The refit
+// is stationary on its support, so the RSS increase of a weight change Δ is exactly ΔᵀQΔ.
+bool roundingInvisible(const RowFit& f, const std::vector<std::pair<int, double>>& kept, int bits, double sigma2,
+                       const std::vector<double>& massSe, int S) {
+  const std::size_t n = kept.size();
+  double delta[64];
+  std::vector<double> big;
+  double* d = delta;
+  if (n > 64) big.resize(n), d = big.data();
+  std::vector<double> mass(std::size_t(S), 0.0);
+  for (std::size_t a = 0; a < n; ++a) {
+    d[a] = double(roundMantissa(float(kept[a].second), bits)) - kept[a].second;
+    mass[std::size_t(f.slot[kept[a].first])] += f.h[std::size_t(kept[a].first)] * d[a];
+  }
+  for (int s = 0; s < S; ++s)
+    if (std::abs(mass[std::size_t(s)]) > kRoundingMass * massSe[std::size_t(s)]) return false;
+  double rss = 0;
+  for (std::size_t a = 0; a < n; ++a)
+    for (std::size_t b = 0; b < n; ++b) rss += d[a] * f.Q(kept[a].first, kept[b].first) * d[b];
+  return rss <= kRoundingRss * sigma2;
+}
+
 }  // namespace
 
 CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const CodePruningOptions& opt) {
@@ -178,7 +210,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   require(opt.maxRssIncrease >= 0 && !std::isnan(opt.maxRssIncrease), who, ": max_rss_increase must be >= 0, got ",
           opt.maxRssIncrease);
   require(opt.maxTerms >= 0, who, ": max_terms must be >= 0 (0 = no limit), got ", opt.maxTerms);
-  checkBits(opt.weightBits, who);
+  if (opt.weightBits != kAutoWeightBits) checkBits(opt.weightBits, who);
   const std::size_t rowCount = ltm.rowStarts().size() - 1;
   require(opt.rowCaps.empty() || opt.rowCaps.size() == rowCount, who, ": row_caps has ", opt.rowCaps.size(),
           " entries but the LTM has ", rowCount, " rows");
@@ -197,6 +229,8 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   std::atomic<std::int64_t> missing{0};
   double rssIncreaseSum = 0;
   std::int64_t rssRows = 0;
+  double weightBitsSum = 0;
+  std::int64_t weightBitRows = 0;
   std::mutex merge;
   ProgressTracker progress(Hc, opt.progress);
   const int nthreads = resolveThreads(opt.threads);
@@ -218,8 +252,8 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
     if (progress.cancelled()) return;
     Workspace& ws = work[t];
     RowFit& f = ws.fit;
-    double localIncrease = 0;
-    std::int64_t localRows = 0;
+    double localIncrease = 0, bitsSum = 0;
+    std::int64_t localRows = 0, bitRows = 0;
     for (int px = 0; px < Wc; ++px) {
       const Anchor a = g.anchor(px, int(py));
       ws.lnPlane.clear();
@@ -312,6 +346,8 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
             for (std::size_t b2 = 0; b2 < ws.set.size(); ++b2)
               if (f.slot[ws.set[a2]] == f.slot[ws.set[b2]])
                 ws.massSe[f.slot[ws.set[a2]]] += f.h[ws.set[a2]] * ws.inv(a2, b2) * f.h[ws.set[b2]];
+        if (ws.set.size() == 1 && f.Q(ws.set[0], ws.set[0]) > 0)
+          ws.massSe[f.slot[ws.set[0]]] = f.h[ws.set[0]] * f.h[ws.set[0]] / f.Q(ws.set[0], ws.set[0]);
         for (int s2 = 0; s2 < S; ++s2) ws.massSe[s2] = std::sqrt(std::max(0.0, sigma2 * ws.massSe[s2]));
         auto massMoved = [&](const std::vector<int>& set, const Eigen::VectorXd& wt) {
           std::vector<double> m(S, 0.0);
@@ -359,16 +395,38 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
         // Kept terms in their original order, with the refit's weights.
         std::vector<std::pair<int, double>> kept(ws.set.size());
         for (std::size_t e = 0; e < ws.set.size(); ++e) kept[e] = {ws.set[e], ws.w[std::int64_t(e)]};
+        if (opt.keepMass && ws.set.size() < std::size_t(n)) {
+          // Removing small positive terms loses mass that the refit does not fully give back:
+          // the same sign at every pixel, a bias that smooth light sees over the whole window.
+          // Each slot is scaled back to the full fit's mass (within its cap).
+          std::vector<double> m(S, 0.0), l1(S, 0.0);
+          for (const auto& [e, weight] : kept) m[f.slot[e]] += f.h[e] * weight, l1[f.slot[e]] += weight;
+          for (auto& [e, weight] : kept) {
+            const int s2 = f.slot[e];
+            if (m[s2] > 0) weight *= std::min(ws.mass0[s2] / m[s2], f.cap[s2] / l1[s2]);
+          }
+        }
         std::sort(kept.begin(), kept.end());
         for (int s = 0; s < S; ++s) rows[ltm.rowIndex(px, int(py), c, s)].clear();
+        // Weight precision: fixed, or the fewest bits whose rounding the data cannot see.
+        int bits = opt.weightBits;
+        if (bits < 0) {
+          bits = kAutoBitsMax;
+          for (int b = kAutoBitsMin; b < kAutoBitsMax; ++b)
+            if (roundingInvisible(f, kept, b, sigma2, ws.massSe, S)) {
+              bits = b;
+              break;
+            }
+        }
+        bitsSum += bits, ++bitRows;
         // Rounding to nearest may lift a capped slot above its cap: such slots truncate instead.
         std::vector<double> rounded(S, 0.0);
-        for (const auto& [e, weight] : kept) rounded[f.slot[e]] += roundMantissa(float(weight), opt.weightBits);
+        for (const auto& [e, weight] : kept) rounded[f.slot[e]] += roundMantissa(float(weight), bits);
         for (const auto& [e, weight] : kept) {
           CodeTerm term = *ws.terms[e];
           const int s2 = f.slot[e];
-          term.weight = rounded[s2] > f.cap[s2] ? truncateMantissa(float(std::min(weight, f.cap[s2])), opt.weightBits)
-                                                : roundMantissa(float(weight), opt.weightBits);
+          term.weight = rounded[s2] > f.cap[s2] ? truncateMantissa(float(std::min(weight, f.cap[s2])), bits)
+                                                : roundMantissa(float(weight), bits);
           if (term.weight > 0) rows[ltm.rowIndex(px, int(py), c, s2)].push_back(term);
         }
       }
@@ -377,6 +435,8 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
     std::lock_guard<std::mutex> lock(merge);
     rssIncreaseSum += localIncrease;
     rssRows += localRows;
+    weightBitsSum += bitsSum;
+    weightBitRows += bitRows;
   });
   progress.finish();
   progress.throwIfCancelled(who);
@@ -396,6 +456,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   report.meanTermsBefore = double(report.termsBefore) / double(std::max<std::size_t>(1, rowCount));
   report.meanTermsAfter = double(report.termsAfter) / double(std::max<std::size_t>(1, rowCount));
   report.meanRssIncrease = rssRows > 0 ? rssIncreaseSum / double(rssRows) : 0.0;
+  report.meanWeightBits = weightBitRows > 0 ? weightBitsSum / double(weightBitRows) : 0.0;
   report.pixelsMissingFrames = missing.load();
 
   Metadata md = ltm.metadata();
@@ -407,7 +468,9 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   md["pruned_max_rss_increase"] = opt.maxRssIncrease;
   md["pruned_max_terms"] = std::int64_t(opt.maxTerms);
   md["pruned_mean_rss_increase"] = report.meanRssIncrease;
-  md["weight_bits"] = std::int64_t(opt.weightBits);
+  if (opt.weightBits >= 0) md["weight_bits"] = std::int64_t(opt.weightBits);
+  else md["weight_bits"] = std::string("auto");
+  md["mean_weight_bits"] = report.meanWeightBits;
   out.metadata() = std::move(md);
   ltm = std::move(out);
   return report;

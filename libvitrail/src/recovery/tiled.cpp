@@ -1217,9 +1217,15 @@ TiledRecoveryResult recoverTiled(const StackSource& obs, const StackSource& ligh
     if (!h.ok) throw IoError(detail::concat(who, ": scratch tile '", path, "' became unreadable: ", h.problem));
     merger.add(h.metadata, double(h.region.area()));
   }
+  bool halfWeights = sparse;
   if (sparse) {
-    // Term counts need the rows; one streaming pass over the tiles (verified as they are read).
-    for (int t = 0; t < T; ++t) totalTerms += loadTile("tile", t, TileKind::Codes, nuOut).terms.size();
+    // Term counts (and whether the weights fit HALF) need the rows; one streaming pass over the
+    // tiles (verified as they are read).
+    for (int t = 0; t < T; ++t) {
+      const TileData tile = loadTile("tile", t, TileKind::Codes, nuOut);
+      totalTerms += tile.terms.size();
+      halfWeights = halfWeights && weightsFitHalf(tile.terms);
+    }
   }
   Metadata md = merger.result();
   md.erase("rows_capped");
@@ -1244,6 +1250,7 @@ TiledRecoveryResult recoverTiled(const StackSource& obs, const StackSource& ligh
   header.coupling = S > 1 ? Coupling::Coupled : Coupling::PerChannel;
   header.atoms = atoms;
   header.terms = totalTerms;
+  header.halfWeights = halfWeights;
   header.metadata = md;
 
   const int W = g.camera().width, Hc = g.camera().height;

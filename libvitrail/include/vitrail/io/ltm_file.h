@@ -54,8 +54,15 @@
 
 namespace vitrail {
 
-/// The format version this library writes and reads (`vitrail:formatVersion`).
-inline constexpr int kLtmFormatVersion = 1;
+/// The newest format version this library writes and reads (`vitrail:formatVersion`).
+/// Version 2 is the coded layout of docs/ltm_file_format.md: HALF atom indices hold 1024 + k
+/// (one exponent for every index, so that ZIP sees only the index bits) and the weights are
+/// HALF when every one is exactly a half float (as the compact codes' rounded weights are),
+/// about 30% fewer bytes a term than version 1. Banded LTMs and dictionaries, unchanged, are
+/// written as version 1, which older readers read. Readers accept versions 1 to 2.
+inline constexpr int kLtmFormatVersion = 2;
+/// The version of banded LTM files and dictionaries (their layout has not changed).
+inline constexpr int kLtmBaseFormatVersion = 1;
 
 /// Lossless compressions for LTM files (OpenEXR's names). Deep parts (OpenEXR 3.1) accept only
 /// NONE, RLE and ZIPS: ZIP and PIZ become ZIPS there (for tiles, ZIPS and ZIP are the same codec).
@@ -126,8 +133,15 @@ struct LtmStreamHeader {
   Coupling coupling = Coupling::PerChannel;
   std::shared_ptr<const AtomSet> atoms;  ///< coded: the dictionary every strip refers to
   std::uint64_t terms = 0;               ///< coded: the number of code terms of the whole LTM
+  /// Coded: every weight is exactly a half float (`weightsFitHalf`), so the `codes` part
+  /// stores them as HALF, losslessly, in about half the bytes. A strip with a weight that is
+  /// not is refused.
+  bool halfWeights = false;
   Metadata metadata;                     ///< stored as `vitrail:meta:*`
 };
+
+/// Whether every weight of `terms` is exactly representable as a half float (IEEE binary16).
+bool weightsFitHalf(const std::vector<CodeTerm>& terms);
 
 /// The header `saveLtm` writes for `ltm`.
 LtmStreamHeader streamHeaderOf(const Ltm& ltm);

@@ -24,9 +24,13 @@
 ///     forces removals past that.
 ///
 /// The kept weights are the refit's, so the pruned row explains the data as well as the test
-/// allows, and stays non-negative and inside its caps. Weights may finally be rounded to
-/// `weightBits` mantissa bits (relative error ≤ 2^-(bits+1)): the file stores them losslessly
-/// as FLOAT, and zeroed low mantissa bytes compress under ZIP (docs/ltm_file_format.md).
+/// allows, and stays non-negative and inside its caps; each slot is then scaled back to the
+/// full fit's mass (`keepMass`). Weights are finally rounded to a few mantissa bits (relative
+/// error ≤ 2^-(bits+1)), by default per row the fewest (3 to 10) whose rounding the row's data
+/// cannot see: the RSS rises by ≤ σ̂² (one noise draw's worth) and no slot's mass moves by
+/// more than 0.15 of its standard error. A fixed count under-serves accurate rows and over-serves
+/// noisy ones: 7 bits cost a 64² homogeneous slab (relit at 59 dB) 0.85 dB. Rounded weights of
+/// ≤ 10 bits are half floats, which the file stores losslessly as HALF (docs/ltm_file_format.md).
 #pragma once
 
 #include <cstdint>
@@ -38,27 +42,39 @@
 
 namespace vitrail {
 
+/// `CodePruningOptions::weightBits`: the fewest bits per row that the row's data cannot see.
+inline constexpr int kAutoWeightBits = -1;
+
 struct CodePruningOptions {
   /// Largest RSS increase of one removal, in units of the row's noise variance σ̂²
   /// (0: only terms the refit itself sets to zero are dropped). Measured with the defaults
-  /// (simulated slabs, P = 105, 1% noise, K = 256, δ = 0, bench/bench_code_size.py): 48²
-  /// heterogeneous 20.4 → 12.4 terms a row, relit PSNR under natural-like light +0.43 dB, SNR
-  /// of T −0.03 dB; 64² heterogeneous 22.4 → 13.2, +0.76 dB, +0.59 dB; 64² homogeneous
-  /// 7.2 → 4.0, −0.03 dB, +2.5 dB. Past 8 the mass bound below decides.
+  /// (simulated slabs, P = 105, 1% noise, K = 256, δ = 0, bench/bench_code_size.py), terms a
+  /// row, relit PSNR under natural-like light and file against the float32 band: 48²
+  /// heterogeneous 20.4 → 11.1, −0.01 dB, 0.334 → 0.105; 64² heterogeneous 22.4 → 11.6,
+  /// +0.30 dB, 0.357 → 0.101; 64² homogeneous 7.2 → 3.2, −0.03 dB, 0.121 → 0.044.
   double significance = 8.0;
   /// Largest total RSS increase of a row, as a fraction of its full-support RSS.
   double maxRssIncrease = 1.0;
   /// Largest change of a slot's mass (its response to uniform light: Σ weight × on-plane atom
   /// mass) in units of that mass's standard error in the full fit, σ̂ (hᵀ Q_FF⁻¹ h)^½. Smooth
   /// natural light sees mostly the mass, which Gaussian patterns' RSS weighs little: without
-  /// this bound, pruning a homogeneous slab cost 3 dB of relit PSNR while the SNR of T rose.
-  double massTolerance = 0.5;
+  /// this bound (and without `keepMass`), pruning a homogeneous slab cost 3 dB of relit PSNR
+  /// while the SNR of T rose. With `keepMass` the total is restored, and the bound only limits
+  /// how far mass may move within the window: 1 against 0.5 takes 48² heterogeneous codes from
+  /// 12.4 to 11.1 terms a row at the same relit PSNR (2: 10.4, but the SNR of T falls by 1.5 dB
+  /// on a 24² slab at K = 48, against 1.3 at 1 and 0.8 at 0.5).
+  double massTolerance = 1.0;
+  /// Scale each pruned slot's weights back to the full fit's mass (within its l1 cap) before
+  /// rounding. Removing small positive terms loses mass that the refit does not fully give
+  /// back, with the same sign at every pixel: a bias that smooth light sees over the whole
+  /// window (measured, 32² homogeneous slab: mean mass change −3.5e-4 ± 3.6e-4, relit PSNR
+  /// −0.69 dB; with the rescale −0.02 dB).
+  bool keepMass = true;
   /// Hard limit on terms per row and channel (all slots together); 0 = none.
   int maxTerms = 0;
-  /// Mantissa bits kept per weight (round to nearest); 23 keeps float32 weights as they are.
-  /// 7 (relative error ≤ 2⁻⁸, far below the 1–3% error of a recovered T) makes the file about
-  /// 30% smaller (measured: 5.5 → 3.8 bytes a term under ZIP) for ≤ 0.05 dB of relit PSNR.
-  int weightBits = 7;
+  /// Mantissa bits kept per weight (round to nearest): kAutoWeightBits (the default) chooses
+  /// per row as in the file comment; 0–23 fixes them (23 keeps float32 weights as they are).
+  int weightBits = kAutoWeightBits;
   /// Per row r (as `Ltm::rowIndex`) the l1 cap of its refit (+∞ = none); empty: no caps.
   std::vector<double> rowCaps;
   int threads = 0;
@@ -73,6 +89,7 @@ struct CodePruningReport {
   double meanTermsAfter = 0;
   /// Mean over rows with data of (RSS after − RSS before) / RSS before, the data-fit cost.
   double meanRssIncrease = 0;
+  double meanWeightBits = 0;  ///< mantissa bits kept, mean over rows with terms
   std::int64_t pixelsMissingFrames = 0;
 };
 
