@@ -130,7 +130,10 @@ def test_fewer_terms_no_relit_psnr_loss_and_a_smaller_file(case, tmp_path):
     compact.save(tmp_path / "compact.exr")
     rf, rc = vitrail.storage_report(tmp_path / "full.exr"), vitrail.storage_report(tmp_path / "compact.exr")
     assert rc["file_bytes"] < 0.7 * rf["file_bytes"]
-    assert rc["bytes_per_term"] < rf["bytes_per_term"]  # 7-bit mantissas compress
+    assert rc["bytes_per_term"] < rf["bytes_per_term"]  # rounded (HALF) weights compress
+    # The container's promise: a coded LTM within 1/8 of the float32 band at <= 0.5 dB relit
+    # PSNR loss (above), dictionary and headers included (measured here: 0.111).
+    assert rc["ratio"] <= 1 / 8, rc
 
 
 def test_storage_report_agrees_with_the_file_and_the_band(case, tmp_path):
