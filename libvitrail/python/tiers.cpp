@@ -247,6 +247,20 @@ void bindTierChooser(py::module_& m) {
       py::arg("reference"), py::arg("tier"), py::kw_only(), py::arg("window") = 0, py::arg("dictionary") = nullptr,
       py::arg("phase_bins") = 4, py::arg("epsilon") = 0.05, py::arg("max_nonzeros") = 0, py::arg("refit") = true,
       py::arg("threads") = 0, "The model of one tier for the whole LTM (as choose_tiers builds it).");
+  m.def("assemble_tiers", [](const Ltm& ref, const TierReport& report, const Dictionary* dict, int phaseBins,
+                             double epsilon, int maxNonZeros, bool refit, int threads) {
+        TierOptions o;
+        o.homogeneous.phaseBins = phaseBins;
+        o.coding = codingArgs(epsilon, maxNonZeros, refit, threads);
+        o.threads = threads;
+        py::gil_scoped_release r;
+        return assembleTiers(ref, report, o, dict);
+      },
+      py::arg("reference"), py::arg("report"), py::kw_only(), py::arg("dictionary") = nullptr,
+      py::arg("phase_bins") = 4, py::arg("epsilon") = 0.05, py::arg("max_nonzeros") = 0, py::arg("refit") = true,
+      py::arg("threads") = 0,
+      "One coded Ltm holding each tile's chosen tier model (pass choose_tiers' dictionary and options): each "
+      "tile relights as its model does; metadata tier_map has one letter a tile (t, h, b, c).");
 }
 
 void bindLod(py::module_& m) {

@@ -210,6 +210,7 @@ from ._vitrail import (  # noqa: E402,F401  (model tiers, LOD pyramid, fast reli
     LodPyramid,
     PreparedRelighter,
     TierReport,
+    assemble_tiers,
     build_candidate,
     choose_level,
     choose_tiers,
@@ -223,7 +224,7 @@ from ._vitrail import (  # noqa: E402,F401  (model tiers, LOD pyramid, fast reli
     pool_light,
 )
 
-__all__ += ["LodPyramid", "PreparedRelighter", "TierReport", "build_candidate", "choose_level", "choose_tiers",
+__all__ += ["LodPyramid", "PreparedRelighter", "TierReport", "assemble_tiers", "build_candidate", "choose_level", "choose_tiers",
             "coarsen", "fit_banded", "fit_coded", "fit_homogeneous", "fit_homogeneous_from_data", "fit_transmittance", "lod_pyramid", "pool_light"]
 
 from .capture import (  # noqa: E402,F401  (image files, capture manifests, HDR brackets)

@@ -134,3 +134,54 @@ def test_homogeneous_psf_from_data_with_fewer_patterns_than_nu():
     assert vitrail.snr(s.ltm, model) > 40 > vitrail.snr(s.ltm, eq7) + 20
     with pytest.raises(ValueError, match="12 observation"):
         vitrail.fit_homogeneous_from_data(Y, L[:5], g)
+
+
+def test_assembled_tiers_relight_each_tile_as_its_model(tmp_path, held_out, material_dictionary):
+    """A window of clear glass beside heterogeneous glass: the tiles' choices joined into one
+    coded Ltm that relights every tile exactly as its chosen model, survives the file, and is
+    smaller than the reference."""
+    g = vitrail.BandGeometry(**GEOMETRY)
+    clear, het = slab("clear").ltm, slab("heterogeneous", seed=3).ltm
+    band = het.band().copy()
+    band[:, :24] = clear.band()[:, :24]  # 1.5 tile columns: one tile column mixes both glasses
+    ref = vitrail.Ltm.from_band(band, g)
+    opts = dict(dictionary=material_dictionary, epsilon=0.02, max_nonzeros=8)
+    rep = vitrail.choose_tiers(ref, held_out, min_snr_db=TOLERANCE_DB, tile_size=16, **opts)
+    tiers = np.array(rep.tiers()).reshape(rep.tiles_y, rep.tiles_x)
+    assert (tiers[:, 0] == "transmittance").all() and (tiers[:, 2:] != "transmittance").all(), rep.describe()
+    mixed = vitrail.assemble_tiers(ref, rep, **opts)
+    assert mixed.kind == "coded" and mixed.geometry == g
+    assert mixed.metadata["tier_map"] == "".join(t[0] for t in rep.tiers())
+    assert mixed.metadata["tier_tiles_transmittance"] == rep.counts()["transmittance"]
+    assert mixed.nbytes < ref.nbytes
+
+    light = np.random.default_rng(2).random((32, 32, 3)).astype(np.float32)
+    out = mixed.relight(light)
+    chosen = rep.chosen()
+    for i, cand in enumerate(rep.candidates):
+        mask = np.kron(chosen == i, np.ones((16, 16), bool))
+        if not mask.any():
+            continue
+        model = vitrail.build_candidate(ref, cand["tier"], window=cand["window"], **opts)
+        np.testing.assert_allclose(out[mask], model.relight(light)[mask], rtol=1e-5, atol=1e-7, err_msg=cand["label"])
+    # Within the chooser's tolerance of the reference on every tile (held-out light).
+    ref_out = ref.relight(light)
+    for ty in range(rep.tiles_y):
+        for tx in range(rep.tiles_x):
+            a, b = out[16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16], ref_out[16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16]
+            assert 10 * np.log10(np.sum(b ** 2) / np.sum((a - b) ** 2)) > TOLERANCE_DB - 3, (ty, tx, tiers[ty, tx])
+
+    mixed.save(tmp_path / "mixed.exr")
+    back = vitrail.load(tmp_path / "mixed.exr")
+    assert back.metadata["tier_map"] == mixed.metadata["tier_map"]
+    np.testing.assert_array_equal(back.relight(light), out)
+    assert (tmp_path / "mixed.exr").stat().st_size < 0.5 * ref.nbytes
+
+
+def test_assemble_tiers_refuses_another_ltms_report(held_out):
+    s = slab("clear")
+    rep = vitrail.choose_tiers(s.ltm, held_out, min_snr_db=TOLERANCE_DB, tile_size=16)
+    other = vitrail.Ltm.from_band(np.zeros((32, 32, 3, 9, 9), np.float32),
+                                  vitrail.BandGeometry(camera_size=(32, 32), light_size=(16, 16), window=9))
+    with pytest.raises(ValueError, match="do not cover"):
+        vitrail.assemble_tiers(other, rep)

@@ -4,7 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <functional>
 #include <map>
+#include <optional>
 #include <sstream>
 
 #include <Eigen/Core>
@@ -610,6 +612,95 @@ TierReport chooseTiers(const Ltm& ref, ConstStackView heldOut, const TierOptions
   tracker.finish();
   tracker.throwIfCancelled("choose_tiers");
   return rep;
+}
+
+Ltm assembleTiers(const Ltm& ref, const TierReport& report, const TierOptions& options, const Dictionary* dict) {
+  const char* who = "assemble_tiers";
+  const BandGeometry& g = ref.geometry();
+  const int W = g.camera().width, H = g.camera().height, C = ref.channels(), S = ref.slots(), w = g.window();
+  const int ts = report.tileSize;
+  require(ts >= 1 && report.tilesX == (W + ts - 1) / ts && report.tilesY == (H + ts - 1) / ts &&
+              report.tiles.size() == std::size_t(report.tilesX) * report.tilesY,
+          who, ": the report's ", report.tilesX, "x", report.tilesY, " tiles of ", ts, " pixels do not cover the ",
+          W, "x", H, " camera of the reference");
+  const std::size_t nc = report.candidates.size();
+  std::vector<std::optional<Ltm>> models(nc);
+  for (const TileTier& t : report.tiles) {
+    require(t.chosen >= 0 && std::size_t(t.chosen) < nc, who, ": tile at (", t.x0, ", ", t.y0, ") chose candidate ",
+            t.chosen, " of ", nc);
+    if (models[std::size_t(t.chosen)]) continue;
+    Ltm m = buildCandidate(ref, report.candidates[std::size_t(t.chosen)], options, dict);
+    require(m.geometry().camera() == g.camera() && m.channels() == C && m.slots() == S && m.geometry().window() <= w,
+            who, ": candidate ", report.candidates[std::size_t(t.chosen)].label(), " does not match the reference");
+    models[std::size_t(t.chosen)] = std::move(m);
+  }
+
+  // The merged atoms, w x w each: (candidate, atom, dx, dy) placed, or (-1, cell) unit cells.
+  auto atoms = std::make_shared<AtomSet>();
+  atoms->window = w;
+  std::map<std::array<int, 4>, std::uint16_t> index;
+  const auto atomFor = [&](const std::array<int, 4>& key, const std::function<void(float*)>& fill) {
+    const auto it = index.find(key);
+    if (it != index.end()) return it->second;
+    if (atoms->count >= 65535)
+      throw OutOfRange(detail::concat(who, ": the tiles need more than 65535 distinct placed atoms"));
+    atoms->atoms.resize(atoms->atoms.size() + std::size_t(w) * w, 0.f);
+    fill(atoms->atoms.data() + std::size_t(atoms->count) * w * w);
+    return index[key] = std::uint16_t(atoms->count++);
+  };
+  std::vector<std::uint64_t> starts{0};
+  std::vector<CodeTerm> terms;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const int chosen = report.tiles[std::size_t(y / ts) * report.tilesX + x / ts].chosen;
+      const Ltm& m = *models[std::size_t(chosen)];
+      const int wm = m.geometry().window();
+      for (int c = 0; c < C; ++c)
+        for (int s = 0; s < S; ++s) {
+          if (m.kind() == LtmKind::Banded) {
+            const int o = (w - wm) / 2;
+            const float* row = m.weights(x, y, c) + std::size_t(s) * wm * wm;
+            for (int i = 0; i < wm; ++i)
+              for (int j = 0; j < wm; ++j) {
+                const float v = row[i * wm + j];
+                if (v == 0.f) continue;
+                const int cell = (i + o) * w + j + o;
+                terms.push_back({atomFor({-1, cell, 0, 0}, [&](float* a) { a[cell] = 1.f; }), 0, 0, v});
+              }
+          } else {
+            const AtomSet& src = m.atoms();
+            const int wa = src.window, o = (w - wm) / 2 + m.atomOffset();
+            const std::size_t r = m.rowIndex(x, y, c, s);
+            for (const CodeTerm* e = m.termsBegin(r); e != m.termsEnd(r); ++e) {
+              const auto place = [&](float* a) {
+                const float* at = src.atom(e->atom);
+                for (int i = 0; i < wa; ++i)
+                  for (int j = 0; j < wa; ++j) a[(i + o + e->dy) * w + j + o + e->dx] = at[i * wa + j];
+              };
+              terms.push_back({atomFor({chosen, e->atom, e->dx, e->dy}, place), 0, 0, e->weight});
+            }
+          }
+          starts.push_back(terms.size());
+        }
+    }
+  if (atoms->count == 0) {  // no terms at all: one unit cell keeps the atom set valid
+    atoms->atoms.assign(std::size_t(w) * w, 0.f);
+    atoms->atoms[std::size_t(w * w / 2)] = 1.f;
+    atoms->count = 1;
+  }
+  atoms->metadata["source"] = std::string("assemble_tiers: placed atoms of the chosen tier models");
+  Ltm out = Ltm::fromCodes(g, C, std::move(atoms), std::move(starts), std::move(terms), ref.coupling());
+  Metadata md = ref.metadata();
+  std::string map;
+  for (const TileTier& t : report.tiles) map += "thbc"[int(report.candidates[std::size_t(t.chosen)].tier)];
+  md["model"] = std::string("tiers");
+  md["tier_tile_size"] = std::int64_t(ts);
+  md["tier_map"] = map;
+  md["tier_min_snr_db"] = report.minSnrDb;
+  const auto counts = report.counts();
+  for (int t = 0; t < 4; ++t) md[std::string("tier_tiles_") + tierName(Tier(t))] = std::int64_t(counts[std::size_t(t)]);
+  out.metadata() = std::move(md);
+  return out;
 }
 
 }  // namespace vitrail

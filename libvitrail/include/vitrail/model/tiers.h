@@ -127,4 +127,18 @@ TierReport chooseTiers(const Ltm& reference, ConstStackView heldOut, const TierO
 Ltm buildCandidate(const Ltm& reference, const TierCandidate& candidate, const TierOptions& options = {},
                    const Dictionary* dict = nullptr);
 
+/// One LTM holding, in each tile of `report`, the rows of the tile's chosen candidate: what a
+/// window modelled "no more than it needs" is stored and relit as. It is a coded LTM of the
+/// reference's geometry whose atoms are w × w (w = the reference's window): each coded
+/// candidate's atoms placed at the shifts its rows use them at (the homogeneous tier's PSFs
+/// among them), and unit cells for the transmittance and banded tiles (one term per non-zero
+/// weight). Each tile relights exactly as its chosen model does (to float rounding), and the LTM
+/// file stores the result unchanged. `options` and `dict` must be those `report` was made with
+/// (the candidates are rebuilt). Metadata: `model` = "tiers", `tier_tile_size`, `tier_map` (one
+/// letter a tile, row-major: t(ransmittance), h(omogeneous), b(anded), c(oded)), `tier_tiles_*`.
+/// \throw InvalidArgument if the report's tiles do not cover the reference, or name no
+///        candidate; OutOfRange if more than 65535 atoms would be needed.
+Ltm assembleTiers(const Ltm& reference, const TierReport& report, const TierOptions& options = {},
+                  const Dictionary* dict = nullptr);
+
 }  // namespace vitrail
