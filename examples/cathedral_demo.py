@@ -80,6 +80,8 @@ class Config:
     windows: str = "auto"          # "node" (the add-on's Vitrail Window node), "image", or "auto"
     # 8. charts
     tier_chart_args: str = "--quick --samples 30 --repeat 1"   # bench/bench_speed_accuracy.py at a small size
+    tier_tile: int = 16               # camera pixels per tile of the model-tier choice
+    tier_tolerance_db: float = 30.0   # relit SNR each tile's model keeps against the recovered one
     seed: int = 1
 
     @classmethod
@@ -315,9 +317,27 @@ def stage_relight(p: Pipeline, cfg: Config) -> dict:
     np.savez_compressed(p.path("stages", "relit.npz"), **relit)
     np.savez_compressed(p.path("stages", "skies.npz"), **skies)
     flood = np.ones((cfg.light, cfg.light, 3), np.float32)
-    return {"psnr_db_mean": float(np.mean(psnr)), "psnr_db_min": float(np.min(psnr)),
-            "psnr_db_max": float(np.max(psnr)), "relit_images": len(psnr),
-            "floodlight_psnr_db": vitrail.psnr(ltm.relight(flood), truth.relight(flood)), "hdri": cfg.render_hdri}
+    out = {"psnr_db_mean": float(np.mean(psnr)), "psnr_db_min": float(np.min(psnr)),
+           "psnr_db_max": float(np.max(psnr)), "relit_images": len(psnr),
+           "floodlight_psnr_db": vitrail.psnr(ltm.relight(flood), truth.relight(flood)), "hdri": cfg.render_hdri}
+    out["tiers"] = _tier_model(p, cfg, ltm, truth, np.concatenate([skies[w.name] for w in wins]))
+    return out
+
+
+def _tier_model(p: Pipeline, cfg: Config, ltm, truth, skies) -> dict:
+    """Model no more than the window needs: per tile the cheapest tier whose relighting of held-out
+    skies stays within cfg.tier_tolerance_db of the recovered model, joined into window_tiers.exr."""
+    held_out = skies[:: max(1, len(skies) // 8)][:8]  # the nave's skies: never seen by the recovery
+    rep = vitrail.choose_tiers(ltm, held_out, min_snr_db=cfg.tier_tolerance_db, tile_size=cfg.tier_tile)
+    mixed = vitrail.assemble_tiers(ltm, rep)
+    path = p.path("window_tiers.exr")
+    mixed.save(path)
+    test = skies[len(skies) // 2 + 1]
+    return {"counts": rep.counts(), "tile": cfg.tier_tile, "tolerance_db": cfg.tier_tolerance_db,
+            "tier_map": mixed.metadata["tier_map"], "file_bytes": os.path.getsize(path),
+            "memory_bytes": int(mixed.nbytes), "reference_memory_bytes": int(ltm.nbytes),
+            "psnr_db_vs_truth": vitrail.psnr(mixed.relight(test), truth.relight(test)),
+            "psnr_db_vs_recovered": vitrail.psnr(mixed.relight(test), ltm.relight(test))}
 
 
 # ------------------------------------------------------------------------------------------
@@ -453,8 +473,8 @@ def main(argv=None) -> int:
     r["recovery"] = p.run(4, n, "recovery", "recovering the window's LTM tile by tile", lambda: stage_recovery(p, cfg, r["screening"]),
                           params=pick("tile", "coupled", "shift"), outputs=["window.exr"], deps=["dictionary", "screening"])
     r["relight"] = p.run(5, n, "relight", "relighting it under the sky behind each window",
-                         lambda: stage_relight(p, cfg), params=pick("render_hdri", "anim_frames", "fov"),
-                         outputs=["stages/relit.npz"], deps=["recovery"])
+                         lambda: stage_relight(p, cfg), params=pick("render_hdri", "anim_frames", "fov", "tier_tile", "tier_tolerance_db"),
+                         outputs=["stages/relit.npz", "window_tiers.exr"], deps=["recovery"])
     r["render"] = p.run(6, n, "render", "rendering the nave with Cycles", lambda: stage_render(p, cfg),
                         params=pick("render_hdri", "anim_frames", "resolution", "samples", "light_gain", "windows"),
                         outputs=["frames/frames.json"] + [f"frames/frame_{f:04d}.png" for f in range(1, cfg.anim_frames + 1)],

@@ -49,6 +49,22 @@ def figures(cfg, r: Dict[str, dict]) -> List[dict]:
                   f"({rl['relit_images']} images; min {_f(rl['psnr_db_min'])}, max {_f(rl['psnr_db_max'])})"),
         dict(name="relight_floodlight_psnr", value=rl["floodlight_psnr_db"], unit="dB",
              what="PSNR of the recovered window under a uniform white floodlight"),
+    ]
+    tiers = rl.get("tiers")
+    if tiers:
+        counts = ", ".join(f"{n} {k}" for k, n in tiers["counts"].items() if n)
+        out += [
+            dict(name="tier_tiles", value=sum(tiers["counts"].values()), unit="tiles",
+                 what=f"model tiers chosen per {tiers['tile']}-pixel tile (relit SNR within {tiers['tolerance_db']:g} dB "
+                      f"of the recovered model on held-out skies): {counts}; joined into window_tiers.exr"),
+            dict(name="tier_file_bytes", value=tiers["file_bytes"], unit="bytes",
+                 what=f"window_tiers.exr ({tiers['memory_bytes']:,} B in memory against "
+                      f"{tiers['reference_memory_bytes']:,} B for the coded window)"),
+            dict(name="tier_psnr", value=tiers["psnr_db_vs_truth"], unit="dB",
+                 what=f"PSNR of the tier model relit under a held-out sky against the truth "
+                      f"({_f(tiers['psnr_db_vs_recovered'])} dB against the recovered model)"),
+        ]
+    out += [
         dict(name="render_seconds_per_frame", value=rn["seconds_per_frame_mean"], unit="s",
              what=f"Cycles CPU, {rn['resolution'][0]}x{rn['resolution'][1]}, {rn['samples']} samples + OIDN, "
                   f"mean of {rn['frames']} frames (max {_f(rn['seconds_per_frame_max'])}); windows via "
@@ -99,7 +115,7 @@ def write(out: str, cfg, r: Dict[str, dict], timings: List[dict], records: Dict[
         lines.append(f"| {t['stage']} | {t['seconds']:.1f} | {t['cpu_seconds']:.1f} | {t['finished'] or ''} |")
     lines.append(f"| total | {total:.1f} | {sum(t['cpu_seconds'] for t in last):.1f} | |")
     lines += ["", "## Outputs", "",
-              "`frames/` (the animation, PNG), `contact_sheet.png`, `charts/`, `window.exr` (the recovered LTM, "
+              "`frames/` (the animation, PNG), `contact_sheet.png`, `charts/`, `window_tiers.exr` (the window modelled per tile by tier), `window.exr` (the recovered LTM, "
               "coded in the dictionary), `dictionary.exr`, `summary.json` (these figures, every stage's results), "
               "`stages/` (intermediate data and per-stage records; rerunning skips what is up to date)."]
     with open(os.path.join(out, "summary.md"), "w") as f:

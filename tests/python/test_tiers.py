@@ -37,7 +37,7 @@ def test_clear_glass_gets_the_transmittance_model(held_out):
     s = slab("clear")
     rep = vitrail.choose_tiers(s.ltm, held_out, min_snr_db=TOLERANCE_DB, tile_size=16)
     assert set(rep.tiers()) == {"transmittance"}, rep.describe()
-    assert rep.chosen_bytes * 50 < rep.reference_bytes
+    assert rep.chosen_bytes * 20 < rep.reference_bytes  # joined: one term + row index a row, against 81 floats
     model = vitrail.build_candidate(s.ltm, "transmittance")
     assert model.geometry.window == 1  # delta PSFs on their anchors: banded w = 1 (nu = 1)
     light = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32)
@@ -169,7 +169,8 @@ def test_assembled_tiers_relight_each_tile_as_its_model(tmp_path, held_out, mate
     for ty in range(rep.tiles_y):
         for tx in range(rep.tiles_x):
             a, b = out[16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16], ref_out[16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16]
-            assert 10 * np.log10(np.sum(b ** 2) / np.sum((a - b) ** 2)) > TOLERANCE_DB - 3, (ty, tx, tiers[ty, tx])
+            err = np.sum((a - b) ** 2)  # 0 where the chosen model is the reference itself
+            assert err == 0 or 10 * np.log10(np.sum(b ** 2) / err) > TOLERANCE_DB - 3, (ty, tx, tiers[ty, tx])
 
     mixed.save(tmp_path / "mixed.exr")
     back = vitrail.load(tmp_path / "mixed.exr")

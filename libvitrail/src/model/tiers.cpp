@@ -26,10 +26,19 @@ std::vector<std::uint64_t> startsFromCounts(const std::vector<std::uint32_t>& co
 }
 
 // Bytes each model spends on row (pixel p, channel c): all its slots.
-std::size_t rowBytes(const Ltm& t, std::size_t p, int c) {
-  if (t.kind() == LtmKind::Banded) return std::size_t(t.rowLength()) * sizeof(float);
+// Bytes of pixel p's channel-c rows: as `t` holds them (native), or as the joined model
+// (assembleTiers) holds them: code terms plus a row index, a banded row's non-zero cells
+// counted as unit-cell terms.
+std::size_t rowBytes(const Ltm& t, std::size_t p, int c, bool joined = true) {
   std::size_t b = 0;
   const int S = t.slots();
+  if (t.kind() == LtmKind::Banded && !joined) return std::size_t(t.rowLength()) * sizeof(float);
+  if (t.kind() == LtmKind::Banded) {
+    const int W = t.geometry().camera().width;
+    const float* row = t.weights(int(p % std::size_t(W)), int(p / std::size_t(W)), c);
+    const std::size_t nnz = std::size_t(std::count_if(row, row + t.rowLength(), [](float v) { return v != 0.f; }));
+    return nnz * sizeof(CodeTerm) + std::size_t(S) * sizeof(std::uint64_t);
+  }
   for (int s = 0; s < S; ++s) {
     const std::size_t r = (p * t.channels() + c) * S + s;
     b += (t.rowStarts()[r + 1] - t.rowStarts()[r]) * sizeof(CodeTerm) + sizeof(std::uint64_t);
@@ -558,7 +567,7 @@ TierReport chooseTiers(const Ltm& ref, ConstStackView heldOut, const TierOptions
           signal[tileOf(x, y)] += v * v;
         }
   for (std::size_t p = 0; p < std::size_t(cam.area()); ++p)
-    for (int c = 0; c < C; ++c) rep.referenceBytes += rowBytes(ref, p, c);
+    for (int c = 0; c < C; ++c) rep.referenceBytes += rowBytes(ref, p, c, false);
 
   double totalSignal = 0;
   for (double s : signal) totalSignal += s;

@@ -20,7 +20,9 @@
 ///    it is coded, else the band encoded with `encode` (learning/learn.h).
 ///
 /// `chooseTiers` relights the reference and every candidate under held-out illuminations and,
-/// per tile of camera pixels, keeps the cheapest candidate (bytes of its rows in memory) whose
+/// per tile of camera pixels, keeps the cheapest candidate (bytes of its rows in the joined
+/// model of `assembleTiers`: code terms and row index, a banded row's non-zero cells counted as
+/// terms — so a 3 × 3 band does not look cheaper than the 4 codes that replace it) whose
 /// relit SNR against the reference, \f$ 10 \log_{10} (\sum y^2 / \sum (\hat y - y)^2) \f$ over the
 /// tile, its channels and the held-out frames, is at least `minSnrDb`.
 #pragma once
@@ -106,8 +108,8 @@ struct TierReport {
   std::vector<TileTier> tiles;            ///< row-major, tilesX × tilesY
   int tilesX = 0, tilesY = 0, tileSize = 0;
   double minSnrDb = 0;
-  std::size_t referenceBytes = 0;  ///< the reference's rows
-  std::size_t chosenBytes = 0;     ///< sum over tiles of the chosen candidate's rows
+  std::size_t referenceBytes = 0;  ///< the reference's rows, as it holds them (band or codes)
+  std::size_t chosenBytes = 0;     ///< sum over tiles of the chosen candidate's rows, as joined
   /// Tier of the tile holding camera pixel (x, y).
   Tier tierAt(int x, int y) const;
   /// Number of tiles per tier (indexed by Tier).
