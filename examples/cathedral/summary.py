@@ -37,7 +37,9 @@ def figures(cfg, r: Dict[str, dict]) -> List[dict]:
                   f"missed {s['missed']}, extra {s.get('extra_detail', s['extra'])}"),
         dict(name="recovery_snr", value=rec["snr_db"], unit="dB",
              what=f"SNR of the recovered window's T against the truth, eq. (10), {rec['frames_used']} screened natural "
-                  f"frames, {'tiled' if rec['tiled'] else 'whole'} recovery (tile {rec['tile']})"),
+                  f"frames, {'tiled' if rec['tiled'] else 'whole'} recovery (tile {rec['tile']}). Low by design: skies "
+                  f"vary in few directions (see timelapse_condition_number), so T's unseen directions stay unknown, "
+                  f"while what skies see of T is recovered (relight_psnr_mean)"),
         dict(name="recovery_seconds", value=rec["seconds"], unit="s",
              what=f"wall time of the recovery ({_f(rec['pixel_channels_per_second'], '{:,.0f}')} pixel-channels/s)"),
         dict(name="file_bytes", value=rec["file_bytes"], unit="bytes",
