@@ -231,3 +231,36 @@ def test_bad_input_names_the_problem(case):
     seen = []
     vitrail.recover_sparse(Y[:20], L[:20], g, D, progress=seen.append)
     assert seen and seen[-1] == 1.0 and all(a <= b for a, b in zip(seen, seen[1:]))
+
+
+def test_redundant_natural_light_keeps_every_term():
+    """Sky frames repeat one scene: they resolve about a quarter of a window's directions, and a
+    term they cannot see is cheap to remove only because it is unseen. Pruning then only refits
+    and rounds (metadata pruned_elimination 0), and relighting by a light the skies never showed
+    (a checkerboard) loses nothing; under the Gaussian patterns of `case` elimination runs."""
+    n = 24
+    g = vitrail.BandGeometry(camera_size=(n, n), light_size=(n, n), window=9)
+    sample = sim.glass(g, channels=3, material="heterogeneous", seed=1)
+    target = sim.glass(g, channels=3, material="heterogeneous", seed=2)
+    D = vitrail.learn_dictionary(sample.ltm, atoms=48, shift=1, epsilon=0.02, seed=0, epochs=4)
+    L, _ = sim.natural_illumination((n, n), 60, hdri="sunrise", hours=(7, 19), seed=3, samples=2)
+    Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
+    full = vitrail.recover_sparse(Y, L, g, D, prune=False)
+    compact = vitrail.recover_sparse(Y, L, g, D)
+    assert compact.metadata["pruned_elimination"] == 0
+    assert compact.metadata["pruned_resolved_directions"] < 0.5 * min(60, 81)
+    assert compact.metadata["mean_terms"] >= 0.95 * full.metadata["mean_terms"]
+    yy, xx = np.mgrid[0:n, 0:n]
+    board = np.repeat((((yy // 3) + (xx // 3)) % 2).astype(np.float32)[..., None], 3, axis=2)
+    truth = target.ltm.relight(board)
+    assert vitrail.psnr(compact.relight(board), truth) >= vitrail.psnr(full.relight(board), truth) - 0.1
+
+
+def test_controlled_patterns_run_the_elimination(case):
+    g, target, D, L, Y, full = case
+    pruned = vitrail.prune_codes(full, Y, L)
+    assert pruned.metadata["pruned_elimination"] == 1
+    assert pruned.metadata["pruned_resolved_directions"] == 60  # min(P, nu): every direction
+    forced = vitrail.prune_codes(full, Y, L, min_resolved_fraction=2.0)  # demand more than exists
+    assert forced.metadata["pruned_elimination"] == 0
+    assert forced.metadata["mean_terms"] > pruned.metadata["mean_terms"]

@@ -77,47 +77,6 @@ std::vector<SolveConfig> makeConfigs(const Dictionary& dict, int delta, ShiftMod
   return configs;
 }
 
-// L_n for a window of width w centred on light pixel (ax, ay): w² × P, rows of cells outside
-// the light plane left at zero (no light arrives there, so no atom mass can explain data).
-void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, int ax, int ay, int w,
-                  Eigen::MatrixXd& ln) {
-  const int h = w / 2, P = light.frames();
-  ln.setZero(w * w, P);
-  for (int i = 0; i < w; ++i)
-    for (int j = 0; j < w; ++j) {
-      const int u = ax - h + j, v = ay - h + i;
-      if (u < 0 || v < 0 || u >= g.light().width || v >= g.light().height) continue;
-      const float* s = light.series(plane, std::int64_t(v) * g.light().width + u);
-      for (int p = 0; p < P; ++p) ln(i * w + j, p) = s[p];
-    }
-}
-
-// How many directions of the light the data resolve: the eigenvalues of the window Grams
-// L_n L_nᵀ at or above (1%)² of the largest (a 1% noise floor), median over up to 25 interior
-// windows of every plane. Controlled patterns resolve min(P, ν); natural light far fewer, its
-// frames repeating one scene (measured: 16-21 of 105 sky frames behind a window).
-int resolvedFrames(const LightSeries& light, const BandGeometry& g) {
-  const int w = g.window(), h = w / 2, W = g.light().width, H = g.light().height;
-  const int spanX = std::max(1, W - 2 * h), spanY = std::max(1, H - 2 * h);
-  const int gx = std::min(5, spanX), gy = std::min(5, spanY);
-  std::vector<int> counts;
-  Eigen::MatrixXd ln;
-  for (int plane = 0; plane < light.planes(); ++plane)
-    for (int a = 0; a < gy; ++a)
-      for (int b = 0; b < gx; ++b) {
-        const int ax = std::min(W - 1, h + int((b + 0.5) * spanX / gx));
-        const int ay = std::min(H - 1, h + int((a + 0.5) * spanY / gy));
-        gatherWindow(light, plane, g, ax, ay, w, ln);
-        const Eigen::MatrixXd gram = ln * ln.transpose();
-        const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(gram, Eigen::EigenvaluesOnly).eigenvalues();
-        const double top = ev.maxCoeff();
-        counts.push_back(top > 0 ? int((ev.array() >= 1e-4 * top).count()) : 0);
-      }
-  auto mid = counts.begin() + std::ptrdiff_t(counts.size() / 2);
-  std::nth_element(counts.begin(), mid, counts.end());
-  return *mid;
-}
-
 struct WindowData {
   std::vector<Eigen::MatrixXd> ln;  // per slot plane: w² × P
   Eigen::MatrixXd gram;             // (S w²)², blocks L_s L_tᵀ
@@ -162,7 +121,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   // "The data" are the directions of light they resolve, not the frame count: natural light's
   // frames repeat one scene (measured under real-HDRI skies, P = 105 but ~20 resolved: centre
   // 34.4 dB relit line, joint 32.5, averaged 32.8).
-  const int resolved = opt.shiftMode == ShiftMode::Auto && opt.shift > 0 ? std::min(P, resolvedFrames(light, g)) : P;
+  const int resolved = opt.shiftMode == ShiftMode::Auto && opt.shift > 0 ? std::min(P, resolvedDirections(light, g)) : P;
   const bool centreOnly = opt.shiftMode == ShiftMode::Auto && resolved <= supportCells;
   const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode
                               : (resolved > supportCells ? ShiftMode::Joint : ShiftMode::Average);

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/recovery/windows.h"
 
+#include <Eigen/Eigenvalues>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -139,6 +141,42 @@ void WindowFit::toCells(const Eigen::VectorXd& x, Eigen::VectorXd& cells) const 
 void WindowFit::scatter(const Eigen::VectorXd& x, float* row) const {
   std::fill(row, row + nu_, 0.f);
   for (int k = 0; k < n_; ++k) row[cells_[k]] = float(x[k]);
+}
+
+// Cells off the light plane stay 0: no light arrives there, so no atom mass can explain data.
+void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, int ax, int ay, int w,
+                  Eigen::MatrixXd& ln) {
+  const int h = w / 2, P = light.frames();
+  ln.setZero(w * w, P);
+  for (int i = 0; i < w; ++i)
+    for (int j = 0; j < w; ++j) {
+      const int u = ax - h + j, v = ay - h + i;
+      if (u < 0 || v < 0 || u >= g.light().width || v >= g.light().height) continue;
+      const float* s = light.series(plane, std::int64_t(v) * g.light().width + u);
+      for (int p = 0; p < P; ++p) ln(i * w + j, p) = s[p];
+    }
+}
+
+int resolvedDirections(const LightSeries& light, const BandGeometry& g) {
+  const int w = g.window(), h = w / 2, W = g.light().width, H = g.light().height;
+  const int spanX = std::max(1, W - 2 * h), spanY = std::max(1, H - 2 * h);
+  const int gx = std::min(5, spanX), gy = std::min(5, spanY);
+  std::vector<int> counts;
+  Eigen::MatrixXd ln;
+  for (int plane = 0; plane < light.planes(); ++plane)
+    for (int a = 0; a < gy; ++a)
+      for (int b = 0; b < gx; ++b) {
+        const int ax = std::min(W - 1, h + int((b + 0.5) * spanX / gx));
+        const int ay = std::min(H - 1, h + int((a + 0.5) * spanY / gy));
+        gatherWindow(light, plane, g, ax, ay, w, ln);
+        const Eigen::MatrixXd gram = ln * ln.transpose();
+        const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(gram, Eigen::EigenvaluesOnly).eigenvalues();
+        const double top = ev.maxCoeff();
+        counts.push_back(top > 0 ? int((ev.array() >= 1e-4 * top).count()) : 0);
+      }
+  auto mid = counts.begin() + std::ptrdiff_t(counts.size() / 2);
+  std::nth_element(counts.begin(), mid, counts.end());
+  return *mid;
 }
 
 }  // namespace vitrail

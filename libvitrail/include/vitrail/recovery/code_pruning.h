@@ -70,6 +70,11 @@ struct CodePruningOptions {
   /// window (measured, 32² homogeneous slab: mean mass change −3.5e-4 ± 3.6e-4, relit PSNR
   /// −0.69 dB; with the rescale −0.02 dB).
   bool keepMass = true;
+  /// Backward elimination runs only when the illuminations resolve at least this fraction of
+  /// the directions they could, min(P, ν) (`resolvedDirections`, recovery/windows.h): controlled
+  /// patterns resolve all of them, natural skies about a quarter. Otherwise rows are only
+  /// refit, rescaled and rounded (metadata `pruned_elimination` = 0). 0 = always eliminate.
+  double minResolvedFraction = 0.5;
   /// Hard limit on terms per row and channel (all slots together); 0 = none.
   int maxTerms = 0;
   /// Mantissa bits kept per weight (round to nearest): kAutoWeightBits (the default) chooses
@@ -90,6 +95,8 @@ struct CodePruningReport {
   /// Mean over rows with data of (RSS after − RSS before) / RSS before, the data-fit cost.
   double meanRssIncrease = 0;
   double meanWeightBits = 0;  ///< mantissa bits kept, mean over rows with terms
+  int resolvedDirections = 0;  ///< of the illuminations (see minResolvedFraction)
+  bool eliminated = true;      ///< whether backward elimination ran
   std::int64_t pixelsMissingFrames = 0;
 };
 

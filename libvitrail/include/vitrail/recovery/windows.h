@@ -65,6 +65,17 @@ class WindowGroups {
   std::vector<std::int64_t> rowStart_;
 };
 
+/// L_n for a window of width w centred on light pixel (ax, ay): w² × P, the rows of cells
+/// outside the light plane left at zero.
+void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, int ax, int ay, int w,
+                  Eigen::MatrixXd& ln);
+
+/// How many directions of the light the data resolve: the eigenvalues of the window Grams
+/// L_n L_nᵀ at or above (1%)² of the largest (a 1% noise floor), median over up to 25 interior
+/// windows of every plane. Controlled patterns resolve min(P, ν); natural light far fewer, its
+/// frames repeating one scene (measured: 16–21 of 105 sky frames behind a window).
+int resolvedDirections(const LightSeries& light, const BandGeometry& g);
+
 /// One window's measurement matrix \f$ L_n \f$ (its on-plane cells × P) and Gram, in double.
 class WindowFit {
  public:
