@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "temp_dir.h"
 #include "vitrail/color/color.h"
 #include "vitrail/io/hdr_merge.h"
 #include "vitrail/io/image_io.h"
@@ -23,17 +24,9 @@ namespace fs = std::filesystem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "vitrail-imageio-XXXXXX").string();
-    path = ::mkdtemp(tmpl.data());
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string operator/(const std::string& name) const { return (path / name).string(); }
+// Scratch directories named after this file's tests.
+struct TempDir : vitrail::testing::TempDir {
+  TempDir() : vitrail::testing::TempDir("vitrail-imageio") {}
 };
 
 Image randomImage(int h, int w, int c, float scale, unsigned seed) {

@@ -13,6 +13,7 @@
 #include <limits>
 #include <random>
 
+#include "temp_dir.h"
 #include "vitrail/io/dictionary_file.h"
 #include "vitrail/io/ltm_file.h"
 #include "vitrail/relight/relight.h"
@@ -23,24 +24,9 @@ namespace fs = std::filesystem;
 namespace {
 
 /// A fresh directory under the system temp dir, removed with everything in it.
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "vitrail-ltmfile-XXXXXX").string();
-    path = ::mkdtemp(tmpl.data());
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::permissions(path, fs::perms::owner_all, fs::perm_options::add, ec);
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
-  std::vector<std::string> entries() const {
-    std::vector<std::string> out;
-    for (const auto& e : fs::directory_iterator(path)) out.push_back(e.path().filename().string());
-    std::sort(out.begin(), out.end());
-    return out;
-  }
+// Scratch directories named after this file's tests.
+struct TempDir : vitrail::testing::TempDir {
+  TempDir() : vitrail::testing::TempDir("vitrail-ltmfile") {}
 };
 
 std::string readBytes(const std::string& path) {

@@ -9,6 +9,7 @@
 #include <iterator>
 #include <random>
 
+#include "temp_dir.h"
 #include "vitrail/io/ltm_file.h"
 #include "vitrail/learning/dictionary.h"
 #include "vitrail/recovery/tiled.h"
@@ -20,17 +21,9 @@ namespace fs = std::filesystem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "vitrail-tiled-XXXXXX").string();
-    path = ::mkdtemp(tmpl.data());
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+// Scratch directories named after this file's tests.
+struct TempDir : vitrail::testing::TempDir {
+  TempDir() : vitrail::testing::TempDir("vitrail-tiled") {}
 };
 
 std::string readBytes(const std::string& path) {
