@@ -73,13 +73,7 @@ void solvePerPixel(ConstStackView Y, const LightSeries& light, const BandGeometr
           const int px = int(pix % g.camera().width), py = int(pix / g.camera().width);
           for (int c = 0; c < C; ++c) {
             if (light.planeOf(c) != plane) continue;
-            bool allFinite = true;
-            for (int p = 0; p < P; ++p) {
-              const float v = Y.at(p, py, px, c);
-              w.finite[p] = std::isfinite(v);
-              allFinite &= bool(w.finite[p]);
-              w.y[p] = w.finite[p] ? v : 0.0;
-            }
+            const bool allFinite = gatherObservation(Y, px, py, c, w.y, w.finite);
             Solver* solver = &w.solver;
             if (!allFinite) {
               ++stats.missing;

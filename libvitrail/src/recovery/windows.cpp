@@ -179,4 +179,18 @@ int resolvedDirections(const LightSeries& light, const BandGeometry& g) {
   return *mid;
 }
 
+bool gatherObservation(ConstStackView Y, int px, int py, int c, Eigen::VectorXd& y, std::vector<char>& finite) {
+  const int P = Y.count;
+  y.resize(P);
+  finite.resize(std::size_t(P));
+  bool all = true;
+  for (int p = 0; p < P; ++p) {
+    const float v = Y.at(p, py, px, c);
+    finite[std::size_t(p)] = std::isfinite(v);
+    all &= bool(finite[std::size_t(p)]);
+    y[p] = finite[std::size_t(p)] ? double(v) : 0.0;
+  }
+  return all;
+}
+
 }  // namespace vitrail

@@ -65,6 +65,10 @@ class WindowGroups {
   std::vector<std::int64_t> rowStart_;
 };
 
+/// Pixel (px, py), channel c of the observations as y (P values, non-finite ones as 0) and
+/// `finite` (1 where the frame is usable). Returns whether every frame is.
+bool gatherObservation(ConstStackView Y, int px, int py, int c, Eigen::VectorXd& y, std::vector<char>& finite);
+
 /// L_n for a window of width w centred on light pixel (ax, ay): w² × P, the rows of cells
 /// outside the light plane left at zero.
 void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, int ax, int ay, int w,
