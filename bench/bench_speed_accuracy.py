@@ -187,7 +187,7 @@ def relight_points(args):
     out = np.empty_like(y_ref)
     for name, model in tiers:
         # Each tier through the relighter the cost model picks for it (exact paths, float32).
-        r = vitrail.PreparedRelighter(model, threads=args.threads)
+        r = vitrail.PreparedRelighter(model, precision="float32", threads=args.threads)
         ms = frame_ms(lambda: r.relight(light, out))
         add("tier", f"{name} [{r.path}]", ms, psnr(y_ref, r.relight(light)), model.nbytes)
     # levels
@@ -198,7 +198,7 @@ def relight_points(args):
         for _ in range(k):
             H, W, C = box.shape
             box = box.reshape(H // 2, 2, W // 2, 2, C).mean(axis=(1, 3))
-        r = vitrail.PreparedRelighter(pyr[k], threads=args.threads)
+        r = vitrail.PreparedRelighter(pyr[k], precision="float32", threads=args.threads)
         ms = frame_ms(lambda: r.relight(lk))
         mse = float(np.mean((box - r.relight(lk)) ** 2))
         add("level", f"LOD level {k} ({pyr[k].geometry.camera_size[0]}px, w={pyr[k].geometry.window})", ms,

@@ -36,7 +36,8 @@ An LTM converted once for fast repeated relighting, y = T l.
 path: "auto" (cost model), "codes" (as stored), "band" (decoded band), "planes" (coded LTMs:
 per-atom pre-filtered light planes, one GEMM a frame) or "basis" (lossy: rows on the r leading
 principal directions, r the smallest rank within basis_tolerance = ||T - T^||_F / ||T||_F).
-precision: "float32", "float16" (band weights / basis coefficients) or "int8" (band weights on a
+precision: "float16" (the default: band weights / basis coefficients to half precision, relative error
+<= 2^-11 of |T| l), "float32" (exact) or "int8" (band weights on a
 per-row 8-bit grid, |w^ - w| <= (max(0, max w) - min(0, min w)) / 510). light_channels: what the
 cost model plans for (1 = grey light, 0 = the LTM's channels). relight() calls on one object are
 serialised; use one object per thread for concurrency.)doc")
@@ -51,7 +52,7 @@ serialised; use one object per thread for concurrency.)doc")
              py::gil_scoped_release release;
              return PreparedRelighter(t, o);
            }),
-           py::arg("ltm"), py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float32",
+           py::arg("ltm"), py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float16",
            py::arg("basis_tolerance") = 0.0, py::arg("light_channels") = 0, py::arg("threads") = 0)
       .def("relight", [](const PreparedRelighter& r, py::object light, py::object out) {
             FloatArray a = asFloatArray(light, "PreparedRelighter.relight: light");
@@ -353,7 +354,7 @@ void bindLod(py::module_& m) {
         py::gil_scoped_release release;
         return PreparedRelighter(t, o);
       },
-      py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float32", py::arg("basis_tolerance") = 0.0,
+      py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float16", py::arg("basis_tolerance") = 0.0,
       py::arg("light_channels") = 0, py::arg("threads") = 0, "A PreparedRelighter for fast repeated relighting.");
 }
 

@@ -109,6 +109,7 @@ TEST(PreparedRelight, EveryExactPathMatchesRelight) {
         const Ltm banded = t.decode();
         PreparedRelightOptions o;
         o.path = RelightPath::Band;
+        o.precision = RelightPrecision::Float32;  // exact (the default is Float16)
         EXPECT_LT(maxAbsDiff(PreparedRelighter(banded, o).relight(light.view()), ref), 1e-5 * top);
       }
 }
@@ -122,6 +123,7 @@ TEST(PreparedRelight, BasisWithinItsToleranceAndExactAtFullRank) {
   PreparedRelightOptions o;
   o.path = RelightPath::Basis;
   o.basisTolerance = 1e-7;  // needs every direction: exact
+  o.precision = RelightPrecision::Float32;
   const PreparedRelighter full(t, o);
   EXPECT_EQ(full.basisRank(), g.nu());
   double top = 0;

@@ -124,7 +124,7 @@ def test_exact_paths_equal_the_scipy_product(gkw, coupled, light_channels, rng):
             else:
                 np.testing.assert_allclose(y, oracle, atol=1e-5 * peak)
     # The banded form of the same T through the band path.
-    np.testing.assert_allclose(vitrail.PreparedRelighter(ltm.decode(), path="band").relight(light), oracle,
+    np.testing.assert_allclose(vitrail.PreparedRelighter(ltm.decode(), path="band", precision="float32").relight(light), oracle,
                                atol=1e-5 * peak)
 
 
@@ -165,7 +165,7 @@ def test_basis_path_keeps_its_reported_error_and_writes_into_out(rng):
             ref = ltm.relight(light)
             # Relit error of a unit-mass-row LTM under [0, 1) light stays within a few times the T error.
             assert np.linalg.norm(out - ref) / np.linalg.norm(ref) <= 2 * tol
-    full = vitrail.PreparedRelighter(ltm, path="basis", basis_tolerance=1e-7)
+    full = vitrail.PreparedRelighter(ltm, path="basis", basis_tolerance=1e-7, precision="float32")
     assert full.basis_rank == g.nu
     np.testing.assert_allclose(full.relight(lights[0]), ltm.relight(lights[0]), atol=1e-4)
 
@@ -174,6 +174,7 @@ def test_auto_path_follows_the_cost_model_and_errors_are_clear(rng):
     g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(8, 8), window=5)
     ltm = random_coded(g, 3, rng)
     r = ltm.prepare()
+    assert r.precision == "float16"  # the default: half-precision weights (relative error <= 2^-11)
     costs = r.costs
     assert r.path == min(("codes", "band", "planes"), key=lambda p: costs[p])
     assert vitrail.PreparedRelighter(ltm.decode()).costs["planes"] == float("inf")

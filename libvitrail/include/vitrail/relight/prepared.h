@@ -66,7 +66,11 @@ RelightPrecision relightPrecisionFromName(const std::string& name);
 /// Options of `PreparedRelighter`.
 struct PreparedRelightOptions {
   RelightPath path = RelightPath::Auto;
-  RelightPrecision precision = RelightPrecision::Float32;
+  /// Float16 by default: the band and basis weights to half precision (relative error ≤ 2⁻¹¹
+  /// of |T| ℓ, about 100 dB), which is what 30 frames a second of a 1 Mpx window needs on two
+  /// cores (measured idle: 25–29 ms against 35–40 ms in float32); Float32 is exact, Int8 the
+  /// fastest (17–21 ms, 75 dB).
+  RelightPrecision precision = RelightPrecision::Float16;
   /// Largest relative error ||T − T̂||_F / ||T||_F the lossy `Basis` path may introduce; 0 keeps
   /// `Auto` to the exact paths (and forbids `Basis`).
   double basisTolerance = 0;
