@@ -21,7 +21,10 @@
 ///     `significance` × σ̂² — a backward stepwise F-test (2 ≈ AIC, ln P ≈ BIC) — and while the
 ///     total increase stays within `maxRssIncrease` × RSS₀ and each slot's mass (what smooth
 ///     light sees) stays within `massTolerance` standard errors of the full fit's. `maxTerms`
-///     forces removals past that.
+///     forces removals past that. Elimination runs only when the illuminations resolve the
+///     window (`minResolvedFraction`): under natural skies, which resolve about a quarter of its
+///     directions, a term is cheap to remove only because the data cannot see it, and light the
+///     acquisition never showed sees it missing (64² slab: −2 dB relit by a checkerboard).
 ///
 /// The kept weights are the refit's, so the pruned row explains the data as well as the test
 /// allows, and stays non-negative and inside its caps; each slot is then scaled back to the
