@@ -20,6 +20,19 @@ RelightPrecision precisionFromName(const std::string& name) {
   }
 }
 
+PreparedRelightOptions preparedOptions(const std::string& path, const std::string& precision, double tol,
+                                       int lightChannels, int threads) {
+  PreparedRelightOptions o;
+  o.path = relightPathFromName(path);
+  o.precision = precisionFromName(precision);
+  o.basisTolerance = tol;
+  o.lightChannels = lightChannels;
+  o.threads = threads;
+  return o;
+}
+
+const std::string kDefaultPrecision = relightPrecisionName(PreparedRelightOptions{}.precision);
+
 py::dict costsDict(const RelightCosts& c) {
   py::dict d;
   d["codes"] = c.codes;
@@ -43,16 +56,11 @@ cost model plans for (1 = grey light, 0 = the LTM's channels). relight() calls o
 serialised; use one object per thread for concurrency.)doc")
       .def(py::init([](const Ltm& t, const std::string& path, const std::string& precision, double tol,
                        int lightChannels, int threads) {
-             PreparedRelightOptions o;
-             o.path = relightPathFromName(path);
-             o.precision = precisionFromName(precision);
-             o.basisTolerance = tol;
-             o.lightChannels = lightChannels;
-             o.threads = threads;
+             const PreparedRelightOptions o = preparedOptions(path, precision, tol, lightChannels, threads);
              py::gil_scoped_release release;
              return PreparedRelighter(t, o);
            }),
-           py::arg("ltm"), py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float16",
+           py::arg("ltm"), py::kw_only(), py::arg("path") = "auto", py::arg("precision") = kDefaultPrecision,
            py::arg("basis_tolerance") = 0.0, py::arg("light_channels") = 0, py::arg("threads") = 0)
       .def("relight", [](const PreparedRelighter& r, py::object light, py::object out) {
             FloatArray a = asFloatArray(light, "PreparedRelighter.relight: light");
@@ -106,6 +114,15 @@ CodingOptions codingArgs(double epsilon, int maxNonZeros, bool refit, int thread
   c.refit = refit;
   c.threads = threads;
   return c;
+}
+
+// The options every tier binding shares (choose_tiers adds its tolerance, tiles and windows).
+TierOptions tierOptions(int phaseBins, double epsilon, int maxNonZeros, bool refit, int threads) {
+  TierOptions o;
+  o.homogeneous.phaseBins = phaseBins;
+  o.coding = codingArgs(epsilon, maxNonZeros, refit, threads);
+  o.threads = threads;
+  return o;
 }
 
 py::dict candidateDict(const TierCandidate& c) {
@@ -216,13 +233,10 @@ void bindTierChooser(py::module_& m) {
                            int threads, py::object progress) {
         FloatArray a = asFloatArray(heldOut, "choose_tiers: held_out");
         ConstStackView v = stackView(a, "choose_tiers: held_out");
-        TierOptions o;
+        TierOptions o = tierOptions(phaseBins, epsilon, maxNonZeros, refit, threads);
         o.minSnrDb = minSnrDb;
         o.tileSize = tileSize;
         o.bandWindows = std::move(windows);
-        o.homogeneous.phaseBins = phaseBins;
-        o.coding = codingArgs(epsilon, maxNonZeros, refit, threads);
-        o.threads = threads;
         PyProgress cb(progress);
         o.progress = cb.get();
         return runWithProgress(cb, [&] { return chooseTiers(ref, v, o, dict); });
@@ -238,10 +252,7 @@ void bindTierChooser(py::module_& m) {
         TierCandidate c;
         c.tier = tierFromName(tier);
         c.window = window > 0 ? window : ref.geometry().window();
-        TierOptions o;
-        o.homogeneous.phaseBins = phaseBins;
-        o.coding = codingArgs(epsilon, maxNonZeros, refit, threads);
-        o.threads = threads;
+        const TierOptions o = tierOptions(phaseBins, epsilon, maxNonZeros, refit, threads);
         py::gil_scoped_release r;
         return buildCandidate(ref, c, o, dict);
       },
@@ -250,10 +261,7 @@ void bindTierChooser(py::module_& m) {
       py::arg("threads") = 0, "The model of one tier for the whole LTM (as choose_tiers builds it).");
   m.def("assemble_tiers", [](const Ltm& ref, const TierReport& report, const Dictionary* dict, int phaseBins,
                              double epsilon, int maxNonZeros, bool refit, int threads) {
-        TierOptions o;
-        o.homogeneous.phaseBins = phaseBins;
-        o.coding = codingArgs(epsilon, maxNonZeros, refit, threads);
-        o.threads = threads;
+        const TierOptions o = tierOptions(phaseBins, epsilon, maxNonZeros, refit, threads);
         py::gil_scoped_release r;
         return assembleTiers(ref, report, o, dict);
       },
@@ -345,16 +353,11 @@ void bindLod(py::module_& m) {
       py::arg("k"), py::arg("threads") = 0, "LOD level k of this LTM (k 2x2 poolings; level 0 is a copy).");
   ltm.def("prepare", [](const Ltm& t, const std::string& path, const std::string& precision, double tol,
                         int lightChannels, int threads) {
-        PreparedRelightOptions o;
-        o.path = relightPathFromName(path);
-        o.precision = precisionFromName(precision);
-        o.basisTolerance = tol;
-        o.lightChannels = lightChannels;
-        o.threads = threads;
+        const PreparedRelightOptions o = preparedOptions(path, precision, tol, lightChannels, threads);
         py::gil_scoped_release release;
         return PreparedRelighter(t, o);
       },
-      py::kw_only(), py::arg("path") = "auto", py::arg("precision") = "float16", py::arg("basis_tolerance") = 0.0,
+      py::kw_only(), py::arg("path") = "auto", py::arg("precision") = kDefaultPrecision, py::arg("basis_tolerance") = 0.0,
       py::arg("light_channels") = 0, py::arg("threads") = 0, "A PreparedRelighter for fast repeated relighting.");
 }
 
