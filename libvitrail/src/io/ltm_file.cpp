@@ -65,6 +65,8 @@ std::vector<BandChannel> bandChannels(int channels, Coupling coupling) {
 constexpr int kHalfAtomOffset = 1024;
 constexpr int kHalfAtomsV1 = 2048;
 
+bool fitsHalf(float weight) { return float(Imath::half(weight)) == weight; }
+
 const char* couplingName(Coupling c) { return c == Coupling::Coupled ? "coupled" : "per-channel"; }
 
 int mosaicTileEdge(int requested, int window) {
@@ -356,7 +358,7 @@ LtmStreamHeader streamHeaderOf(const Ltm& ltm) {
 
 bool weightsFitHalf(const std::vector<CodeTerm>& terms) {
   return std::all_of(terms.begin(), terms.end(),
-                     [](const CodeTerm& t) { return float(Imath::half(t.weight)) == t.weight; });
+                     [](const CodeTerm& t) { return fitsHalf(t.weight); });
 }
 
 void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
@@ -403,10 +405,9 @@ void saveLtmStreamed(const LtmStreamHeader& d, const LtmStripSource& source, con
         for (int y = y0; y < y1; ++y)
           for (int x = 0; x < W; ++x) {
             const std::size_t r0 = strip.rowIndex(x, y - y0, 0);
-            const int CS = d.channels * (d.coupling == Coupling::Coupled ? d.channels : 1);
-            for (const CodeTerm* e = strip.termsBegin(r0); e != strip.termsEnd(r0 + CS - 1); ++e)
-              require(float(Imath::half(e->weight)) == e->weight, op, ": weight ", e->weight, " of camera pixel (",
-                      x, ", ", y, ") is not a half float, but the header declared half weights");
+            for (const CodeTerm* e = strip.termsBegin(r0); e != strip.termsEnd(r0 + strip.channels() * strip.slots() - 1); ++e)
+              require(fitsHalf(e->weight), op, ": weight ", e->weight, " of camera pixel (", x, ", ", y,
+                      ") is not a half float, but the header declared half weights");
           }
     }
     nextRow = y1;
