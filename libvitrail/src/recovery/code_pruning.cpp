@@ -175,15 +175,12 @@ constexpr int kAutoBitsMin = 3, kAutoBitsMax = 10;
 constexpr double kRoundingRss = 1.0, kRoundingMass = 0.15;
 
 // Whether rounding the kept (term, weight) pairs to `bits` mantissa bits is invisible. The refit
-// is stationary on its support, so the RSS increase of a weight change Δ is exactly ΔᵀQΔ.
+// is stationary on its support (the mass rescale moves it by ~0.1%), so the RSS increase of a
+// weight change Δ is ΔᵀQΔ.
 bool roundingInvisible(const RowFit& f, const std::vector<std::pair<int, double>>& kept, int bits, double sigma2,
                        const std::vector<double>& massSe, int S) {
   const std::size_t n = kept.size();
-  double delta[64];
-  std::vector<double> big;
-  double* d = delta;
-  if (n > 64) big.resize(n), d = big.data();
-  std::vector<double> mass(std::size_t(S), 0.0);
+  std::vector<double> d(n), mass(std::size_t(S), 0.0);
   for (std::size_t a = 0; a < n; ++a) {
     d[a] = double(roundMantissa(float(kept[a].second), bits)) - kept[a].second;
     mass[std::size_t(f.slot[kept[a].first])] += f.h[std::size_t(kept[a].first)] * d[a];
