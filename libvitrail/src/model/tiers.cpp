@@ -3,8 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 #include <functional>
+#include <limits>
 #include <map>
 #include <optional>
 #include <sstream>
@@ -25,11 +25,10 @@ std::vector<std::uint64_t> startsFromCounts(const std::vector<std::uint32_t>& co
   return starts;
 }
 
-// Bytes each model spends on row (pixel p, channel c): all its slots.
-// Bytes of pixel p's channel-c rows: as `t` holds them (native), or as the joined model
+// Bytes of pixel p's channel-c rows (all slots): as `t` holds them (native), or as the joined model
 // (assembleTiers) holds them: code terms plus a row index, a banded row's non-zero cells
 // counted as unit-cell terms.
-std::size_t rowBytes(const Ltm& t, std::size_t p, int c, bool joined = true) {
+std::size_t rowBytes(const Ltm& t, std::size_t p, int c, bool joined) {
   std::size_t b = 0;
   const int S = t.slots();
   if (t.kind() == LtmKind::Banded && !joined) return std::size_t(t.rowLength()) * sizeof(float);
@@ -596,7 +595,7 @@ TierReport chooseTiers(const Ltm& ref, ConstStackView heldOut, const TierOptions
           }
     for (int yy = 0; yy < cam.height; ++yy)
       for (int x = 0; x < cam.width; ++x)
-        for (int c = 0; c < C; ++c) bytes[tileOf(x, yy)] += rowBytes(model, std::size_t(yy) * cam.width + x, c);
+        for (int c = 0; c < C; ++c) bytes[tileOf(x, yy)] += rowBytes(model, std::size_t(yy) * cam.width + x, c, true);
     double totalErr = 0;
     for (std::size_t t = 0; t < rep.tiles.size(); ++t) {
       rep.tiles[t].snrDb.push_back(snr(signal[t], err[t]));
