@@ -264,3 +264,10 @@ def test_controlled_patterns_run_the_elimination(case):
     forced = vitrail.prune_codes(full, Y, L, min_resolved_fraction=2.0)  # demand more than exists
     assert forced.metadata["pruned_elimination"] == 0
     assert forced.metadata["mean_terms"] > pruned.metadata["mean_terms"]
+
+
+@pytest.mark.parametrize("bits", [24, -2, "fast", True, 7.0])
+def test_bad_weight_bits_are_named(case, bits):
+    g, target, D, L, Y, full = case
+    with pytest.raises(ValueError, match="weight_bits must be 'auto' or an int in \\[0, 23\\]"):
+        vitrail.prune_codes(full, Y, L, weight_bits=bits)
