@@ -14,18 +14,41 @@ endif()
 option(VITRAIL_BUILD_PYTHON "Build the Python module (pybind11)" ON)
 option(VITRAIL_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(VITRAIL_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+# The Blender extension's portable build (scripts/build_addon.py) turns these off: zig's
+# toolchain has no OpenMP runtime (parallelFor then runs on std::thread), and OpenImageIO's
+# dependency tree is what made the module unloadable elsewhere (images are then OpenEXR only).
+option(VITRAIL_WITH_OPENMP "Parallel loops and Eigen's GEMM through OpenMP (OFF: std::thread)" ON)
+option(VITRAIL_WITH_OIIO "Image files through OpenImageIO (OFF: OpenEXR files only)" ON)
 set(VITRAIL_ARCH "x86-64-v3" CACHE STRING "Target ISA passed to -march (x86-64-v3 = AVX2+FMA; 'native'; empty for the compiler default)")
 
+# Portable builds (zig for glibc 2.28): header-only packages that live in the host's /usr/include
+# (pybind11, toml++, nlohmann-json) must not put it before zig's own libc headers. CMake drops
+# the include directories it believes implicit, and -idirafter searches them last.
+set(VITRAIL_HOST_INCLUDE_AFTER "" CACHE PATH "Host include directory searched after the compiler's own (portable builds)")
+if(VITRAIL_HOST_INCLUDE_AFTER)
+  list(APPEND CMAKE_CXX_IMPLICIT_INCLUDE_DIRECTORIES ${VITRAIL_HOST_INCLUDE_AFTER})
+  add_compile_options(-idirafter ${VITRAIL_HOST_INCLUDE_AFTER})
+endif()
+
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
-find_package(OpenMP REQUIRED COMPONENTS CXX)
+if(VITRAIL_WITH_OPENMP)
+  find_package(OpenMP REQUIRED COMPONENTS CXX)
+endif()
 
 add_library(vitrail_options INTERFACE)
 target_compile_options(vitrail_options INTERFACE -Wall -Wextra -Wno-unused-parameter)
+include(CheckCXXCompilerFlag)
 if(VITRAIL_ARCH)
-  include(CheckCXXCompilerFlag)
   check_cxx_compiler_flag("-march=${VITRAIL_ARCH}" VITRAIL_HAS_ARCH)
   if(VITRAIL_HAS_ARCH)
     target_compile_options(vitrail_options INTERFACE "-march=${VITRAIL_ARCH}")
+  endif()
+endif()
+if(NOT VITRAIL_WITH_OPENMP)
+  # `#pragma omp simd` still vectorises; no runtime is needed for it.
+  check_cxx_compiler_flag(-fopenmp-simd VITRAIL_HAS_OPENMP_SIMD)
+  if(VITRAIL_HAS_OPENMP_SIMD)
+    target_compile_options(vitrail_options INTERFACE -fopenmp-simd)
   endif()
 endif()
 if(VITRAIL_SANITIZE)

@@ -1,6 +1,12 @@
 # libvitrail: the C++ library. Sources are grouped by part (model, solvers, recovery,
 # relight, simulate, metrics, ...), headers mirror them under include/vitrail/<part>/.
 file(GLOB_RECURSE VITRAIL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+# Two back ends of io/image_io.h: OpenImageIO (every format) or OpenEXR alone.
+if(VITRAIL_WITH_OIIO)
+  list(FILTER VITRAIL_SOURCES EXCLUDE REGEX "/image_io_exr\\.cpp$")
+else()
+  list(FILTER VITRAIL_SOURCES EXCLUDE REGEX "/image_io\\.cpp$")
+endif()
 file(GLOB_RECURSE VITRAIL_HEADERS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/include/vitrail/*.h)
 
 add_library(vitrail STATIC ${VITRAIL_SOURCES} ${VITRAIL_HEADERS})
@@ -9,7 +15,10 @@ target_include_directories(vitrail PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
 # vitrail_options (warnings, -march, sanitizers) travel to everything linking the library.
-target_link_libraries(vitrail PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX vitrail_options)
+target_link_libraries(vitrail PUBLIC Eigen3::Eigen vitrail_options)
+if(VITRAIL_WITH_OPENMP)
+  target_link_libraries(vitrail PUBLIC OpenMP::OpenMP_CXX)
+endif()
 # LTM and dictionary files are OpenEXR (src/io). PRIVATE: no OpenEXR header reaches the public
 # headers, because the Blender add-on loads us beside bpy's own OpenEXR 3.3.
 find_package(OpenEXR 3 CONFIG REQUIRED)
@@ -34,6 +43,7 @@ configure_file(${CMAKE_CURRENT_SOURCE_DIR}/version.h.in ${CMAKE_CURRENT_BINARY_D
 # like OCIO. Debian 12's OpenImageIO CMake package names /usr/include/opencv4 (not installed) in
 # its include directories, which CMake refuses: then pkg-config is asked instead. Manifests
 # (io/manifest) are TOML (toml++) or JSON (nlohmann-json).
+if(VITRAIL_WITH_OIIO)
 find_package(OpenImageIO CONFIG QUIET)
 set(VITRAIL_OIIO_USABLE FALSE)
 if(TARGET OpenImageIO::OpenImageIO)
@@ -51,6 +61,7 @@ else()
   find_package(PkgConfig REQUIRED)
   pkg_check_modules(OIIO_PC REQUIRED IMPORTED_TARGET GLOBAL OpenImageIO>=2.4)
   target_link_libraries(vitrail PRIVATE PkgConfig::OIIO_PC)
+endif()
 endif()
 find_package(tomlplusplus 3 CONFIG REQUIRED)
 find_package(nlohmann_json 3 CONFIG REQUIRED)

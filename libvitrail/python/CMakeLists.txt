@@ -9,9 +9,23 @@ file(GLOB VITRAIL_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 if(NOT DEFINED CMAKE_INTERPROCEDURAL_OPTIMIZATION)
   set(CMAKE_INTERPROCEDURAL_OPTIMIZATION OFF)
 endif()
+# The module's file name: `_vitrail`, or `_vitrail_v3` for the x86-64-v3 build that a portable
+# wheel carries beside its baseline one (python/vitrail/_native.py picks one per CPU).
+set(VITRAIL_MODULE_NAME "_vitrail" CACHE STRING "Name of the compiled module (PyInit_<name>)")
+# Portable wheels export PyInit_<name> alone: the statically linked OpenEXR, OCIO and libc++ stay
+# private, so they never meet the copies Blender has loaded already.
+option(VITRAIL_MODULE_EXPORTS_ONLY "Export nothing but PyInit_<name> (version script)" OFF)
 pybind11_add_module(_vitrail ${VITRAIL_BINDINGS})
+set_target_properties(_vitrail PROPERTIES OUTPUT_NAME ${VITRAIL_MODULE_NAME})
 target_link_libraries(_vitrail PRIVATE vitrail)
-target_compile_definitions(_vitrail PRIVATE VITRAIL_PYTHON_VERSION="${PROJECT_VERSION}")
+target_compile_definitions(_vitrail PRIVATE VITRAIL_PYTHON_VERSION="${PROJECT_VERSION}"
+                                            VITRAIL_MODULE_NAME=${VITRAIL_MODULE_NAME})
+if(VITRAIL_MODULE_EXPORTS_ONLY)
+  set(_script ${CMAKE_CURRENT_BINARY_DIR}/exports.map)
+  file(WRITE ${_script} "{\n  global: PyInit_${VITRAIL_MODULE_NAME};\n  local: *;\n};\n")
+  target_link_options(_vitrail PRIVATE "-Wl,--version-script=${_script}")
+  set_property(TARGET _vitrail APPEND PROPERTY LINK_DEPENDS ${_script})
+endif()
 
 if(SKBUILD)
   # pip install . : the extension goes into the wheel's vitrail/ package.

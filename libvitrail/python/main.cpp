@@ -11,7 +11,11 @@ namespace vitrail::python { void bindBaselines(py::module_& m); }  // libvitrail
 namespace vitrail::python { void bindSky(py::module_& m); }  // libvitrail/python/sky.cpp (natural light, screening)
 namespace vitrail::python { void bindImageIo(py::module_& m); }  // libvitrail/python/image_io.cpp (images, manifests)
 
-PYBIND11_MODULE(_vitrail, m) {
+#ifndef VITRAIL_MODULE_NAME
+#define VITRAIL_MODULE_NAME _vitrail
+#endif
+
+PYBIND11_MODULE(VITRAIL_MODULE_NAME, m) {
   m.doc() = "VITRAIL native core: banded light transport of stained glass (see the vitrail package)";
   m.attr("__version__") = vitrail::version();
 

@@ -19,7 +19,9 @@ import warnings as _warnings
 # a learning run took 13.1 s spinning, 7.3 s passive, on a loaded 2-core machine).
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from . import _vitrail  # noqa: E402
+from ._native import load as _load_native  # noqa: E402
+
+_vitrail = _load_native(__name__)  # the build for this CPU, registered as vitrail._vitrail
 from ._vitrail import (  # noqa: F401  (re-exported API)
     BandGeometry,
     Cancelled,
