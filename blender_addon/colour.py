@@ -2,7 +2,7 @@
 
 Blender works in its scene-linear *working space*: "Linear Rec.709" unless a Blender 5 file
 chooses "Linear Rec.2020" or "ACEScg" (``bpy.data.colorspace.working_space``). An LTM file names
-the space its weights were measured in (``vitrail:colorSpace``, ``ltm.metadata["color_space"]``).
+the space its weights were measured in (``vitrail:colorSpace``, read on load as ``ltm.color_space``).
 The light plane is converted from the working space to the LTM's space before relighting, and
 the relit image back, with processors from VITRAIL's own OCIO config: Blender's bundled
 ``config.ocio`` is profile 2.4, which the library's OCIO 2.1 cannot read, and VITRAIL's config
@@ -43,14 +43,12 @@ def working_space() -> str:
 
 
 def ltm_space(ltm, override: str = "") -> str:
-    """The space an LTM's weights live in: ``override`` if given, else the file's, else Rec.709."""
+    """The space an LTM's weights live in: ``override`` if given, else ``ltm.color_space`` (the
+    file's ``vitrail:colorSpace``, set by the library on load for every kind of LTM file; a
+    ``cache.LoadedLtm`` carries its file's)."""
     if override:
         return override
-    try:
-        name = ltm.metadata.get("color_space")
-    except Exception:  # an object without metadata (should not happen with vitrail.Ltm)
-        name = None
-    return str(name) if name else DEFAULT_LTM_SPACE
+    return str(getattr(ltm, "color_space", "") or DEFAULT_LTM_SPACE)
 
 
 def convert(image: np.ndarray, src: str, dst: str) -> np.ndarray:

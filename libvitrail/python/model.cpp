@@ -214,6 +214,21 @@ relight(light) computes y = T l for a light image (H_l, W_l, C) or (H_l, W_l, 1)
                              "Provenance and diagnostics (method, patterns, flags, warnings).")
       .def("set_metadata", [](Ltm& t, const std::string& key, MetaValue v) { t.metadata()[key] = std::move(v); },
            py::arg("key"), py::arg("value"))
+      .def_property(
+          "color_space",
+          [](const Ltm& t) -> std::string {
+            if (!t.colorSpace().empty()) return t.colorSpace();
+            const auto it = t.metadata().find("color_space");
+            if (it != t.metadata().end())
+              if (const auto* s = std::get_if<std::string>(&it->second)) return *s;
+            return "Linear Rec.709";  // what a file records when nothing names the space
+          },
+          [](Ltm& t, const std::string& name) {
+            if (name.empty()) throw py::value_error("Ltm.color_space: expected an OCIO colour space name, got ''");
+            t.setColorSpace(name);
+          },
+          "OCIO colour space of the weights: the file's vitrail:colorSpace for a loaded LTM, else the metadata "
+          "entry 'color_space', else 'Linear Rec.709'. Saved with the LTM.")
       .def_property_readonly("nonzeros", &Ltm::nonZeros)
       .def_property_readonly("nbytes", &Ltm::bandBytes)
       .def("__repr__", [](const Ltm& t) {

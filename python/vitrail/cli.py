@@ -612,7 +612,7 @@ def cmd_relight(args, parser) -> int:
     ltm = vitrail.load(args.ltm)
     if not isinstance(ltm, vitrail.Ltm):
         raise CliError(f"{args.ltm}: a {type(ltm).__name__.lower()} file; expected an LTM", EXIT_USAGE)
-    ltm_space = str(vitrail.inspect(args.ltm).get("color_space") or "Linear Rec.709")
+    ltm_space = ltm.color_space
     cfg = vitrail.ColorConfig()
     for flag, name in (("--colorspace", args.colorspace), ("--light-colorspace", args.light_colorspace)):
         if name and not cfg.has_color_space(name):

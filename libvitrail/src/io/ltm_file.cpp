@@ -367,7 +367,11 @@ void saveLtm(const Ltm& ltm, const std::string& path, const LtmFileOptions& o) {
     offset = 0;
     return ltm;
   };
-  writeLtmFile(streamHeaderOf(ltm), whole, path, o, "saveLtm", nullptr);
+  LtmFileOptions options = o;
+  // The LTM's own colour space, unless the caller or its metadata name one.
+  if (options.colorSpace.empty() && !ltm.colorSpace().empty() && !ltm.metadata().count("color_space"))
+    options.colorSpace = ltm.colorSpace();
+  writeLtmFile(streamHeaderOf(ltm), whole, path, options, "saveLtm", nullptr);
 }
 
 void saveLtmStreamed(const LtmStreamHeader& d, const LtmStripSource& source, const std::string& path,
@@ -791,6 +795,7 @@ Ltm loadImpl(const std::string& path, const char* op, const Region* region) {
                          hd.coupling);
     }
     t.metadata() = hd.metadata;
+    t.setColorSpace(hd.colorSpace);
     if (region) {
       t.metadata()["region_x0"] = std::int64_t(r.x0);
       t.metadata()["region_y0"] = std::int64_t(r.y0);

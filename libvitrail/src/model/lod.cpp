@@ -95,6 +95,7 @@ Ltm coarsen(const Ltm& ltm, int threads) {
     }
   });
   out.metadata() = ltm.metadata();
+  out.setColorSpace(ltm.colorSpace());
   std::int64_t level = 0;
   if (auto it = ltm.metadata().find("lod_level"); it != ltm.metadata().end())
     if (const auto* v = std::get_if<std::int64_t>(&it->second)) level = *v;

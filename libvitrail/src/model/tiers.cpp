@@ -119,6 +119,7 @@ Ltm fitTransmittance(const Ltm& ref, int threads) {
     out = Ltm::fromCodes(g, C, std::move(atoms), std::move(starts), std::move(terms), ref.coupling());
   }
   out.metadata() = ref.metadata();
+  out.setColorSpace(ref.colorSpace());
   out.metadata()["tier"] = std::string("transmittance");
   return out;
 }
@@ -225,6 +226,7 @@ Ltm fitHomogeneous(const Ltm& ref, const HomogeneousOptions& options) {
     if (counts[r]) terms.push_back(CodeTerm{std::uint16_t(phase[r / C]), 0, 0, float(t[r])});
   Ltm out = Ltm::fromCodes(g, C, std::move(atoms), std::move(starts), std::move(terms));
   out.metadata() = ref.metadata();
+  out.setColorSpace(ref.colorSpace());
   out.metadata()["tier"] = std::string("homogeneous");
   out.metadata()["psf_phases"] = std::int64_t(K);
   return out;
@@ -406,6 +408,7 @@ Ltm fitBanded(const Ltm& ref, int window, int threads) {
         }
   });
   out.metadata() = ref.metadata();
+  out.setColorSpace(ref.colorSpace());
   out.metadata()["tier"] = std::string("banded");
   return out;
 }
@@ -442,6 +445,7 @@ Ltm fitCoded(const Ltm& ref, const Dictionary& dict, const CodingOptions& coding
   }
   Ltm out = Ltm::fromCodes(g, C, atomSetOf(dict), startsFromCounts(counts), std::move(terms), ref.coupling());
   out.metadata() = ref.metadata();
+  out.setColorSpace(ref.colorSpace());
   out.metadata()["tier"] = std::string("coded");
   return out;
 }
@@ -708,6 +712,7 @@ Ltm assembleTiers(const Ltm& ref, const TierReport& report, const TierOptions& o
   const auto counts = report.counts();
   for (int t = 0; t < 4; ++t) md[std::string("tier_tiles_") + tierName(Tier(t))] = std::int64_t(counts[std::size_t(t)]);
   out.metadata() = std::move(md);
+  out.setColorSpace(ref.colorSpace());
   return out;
 }
 

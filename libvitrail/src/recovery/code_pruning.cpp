@@ -481,6 +481,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   else md["weight_bits"] = std::string("auto");
   md["mean_weight_bits"] = report.meanWeightBits;
   out.metadata() = std::move(md);
+  out.setColorSpace(ltm.colorSpace());
   ltm = std::move(out);
   return report;
 }
@@ -530,6 +531,7 @@ CodePruningReport pruneCodes(Ltm& ltm, int maxTerms, int weightBits) {
   md["pruned_max_terms"] = std::int64_t(maxTerms);
   md["weight_bits"] = std::int64_t(weightBits);
   out.metadata() = std::move(md);
+  out.setColorSpace(ltm.colorSpace());
   ltm = std::move(out);
   return report;
 }

@@ -112,6 +112,12 @@ class Ltm {
   Metadata& metadata() { return metadata_; }
   const Metadata& metadata() const { return metadata_; }
 
+  /// OCIO name of the colour space the weights were measured in; "" when not recorded (an LTM
+  /// made in memory: files then say "Linear Rec.709" unless the metadata entry `color_space`
+  /// names one). `loadLtm` sets it from the file's `vitrail:colorSpace`; `saveLtm` writes it.
+  const std::string& colorSpace() const { return colorSpace_; }
+  void setColorSpace(std::string name) { colorSpace_ = std::move(name); }
+
   /// Coded LTMs: the shared atoms, and the terms of row (x, y, c, s).
   const AtomSet& atoms() const { return *atoms_; }
   const std::shared_ptr<const AtomSet>& atomSet() const { return atoms_; }
@@ -145,6 +151,7 @@ class Ltm {
   std::vector<std::uint64_t> rowStart_;
   std::vector<CodeTerm> terms_;
   Metadata metadata_;
+  std::string colorSpace_;
 };
 
 /// Sets to zero every weight of `ltm` that falls on a structural zero (outside the light plane).
