@@ -14,7 +14,9 @@ looks along the world direction
 X, Y, Z being the window's world-space axes (orthonormalised ``matrix_world`` columns) and fov the
 node's horizontal field of view. A light pixel's value is the mean radiance over ``samples²``
 directions stratified over its footprint, read from a copy of the environment box-filtered down
-to about that footprint (so a 1024-wide HDRI does not alias into a 16² plane).
+to about that footprint (so a 1024-wide HDRI does not alias into a 16² plane). This is the
+library's one light-plane model (``vitrail.simulate.sample_light_plane`` with normal −Z and up
++Y, ``prefilter_environment``): the node, the demo and the simulations sample skies alike.
 
 Sky sources
 -----------
@@ -36,7 +38,6 @@ import hashlib
 import math
 import os
 import re
-import tempfile
 from typing import Optional, Tuple
 
 import numpy as np
@@ -68,32 +69,11 @@ def window_axes(matrix_world) -> np.ndarray:
     return np.stack([x, y, z])
 
 
-def light_plane_directions(matrix_world, light_size: Tuple[int, int], fov: float,
-                           samples: int = 1) -> np.ndarray:
-    """World directions (H_l, W_l, samples², 3) of the light plane's pixels (see the module doc)."""
-    w_l, h_l = int(light_size[0]), int(light_size[1])
-    if w_l < 1 or h_l < 1:
-        raise SkyError(f"light plane size must be positive, got {w_l}x{h_l}")
-    if not 0.0 < fov < math.pi:
-        raise SkyError(f"field of view must lie in (0, 180) degrees, got {math.degrees(fov):.3g}")
-    s = max(1, int(samples))
+def window_view(matrix_world) -> Tuple[np.ndarray, np.ndarray]:
+    """(normal, up) of the library's window view for a window object: the sky lies along local
+    −Z and the light plane's up is local +Y (so its right is local +X)."""
     axes = window_axes(matrix_world)
-    offsets = (np.arange(s) + 0.5) / s
-    cols = (np.arange(w_l)[:, None] + offsets[None, :]).reshape(-1)  # (W_l*s)
-    rows = (np.arange(h_l)[:, None] + offsets[None, :]).reshape(-1)  # (H_l*s)
-    tx = math.tan(0.5 * fov)
-    ty = tx * h_l / w_l
-    a = (2.0 * cols / w_l - 1.0) * tx
-    b = (1.0 - 2.0 * rows / h_l) * ty
-    a = a.reshape(w_l, s)
-    b = b.reshape(h_l, s)
-    # (H_l, s_y, W_l, s_x)
-    A = np.broadcast_to(a[None, None, :, :], (h_l, s, w_l, s))
-    B = np.broadcast_to(b[:, :, None, None], (h_l, s, w_l, s))
-    d = A[..., None] * axes[0] + B[..., None] * axes[1] - axes[2]
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    d = d.transpose(0, 2, 1, 3, 4).reshape(h_l, w_l, s * s, 3)
-    return d
+    return -axes[2], axes[1]
 
 
 def pixel_angle(light_size: Tuple[int, int], fov: float) -> float:
@@ -101,84 +81,31 @@ def pixel_angle(light_size: Tuple[int, int], fov: float) -> float:
     return fov / max(1, int(light_size[0]))
 
 
-# ------------------------------------------------------------------------------------------------
-# Environment maps (arrays with row 0 at the top, like the library's images)
-
-def equirect_uv(d: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Cycles' equirectangular lookup of directions d (..., 3): texture (u, v), v = 0 at the bottom."""
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    u = 0.5 - np.arctan2(y, x) / TAU
-    v = 0.5 + np.arctan2(z, np.hypot(x, y)) / math.pi
-    return u, v
-
-
-def mirror_ball_uv(d: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Cycles' mirror-ball lookup (direction_to_mirrorball) of directions d (..., 3)."""
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    x, y, z = d[..., 0], d[..., 1] - 1.0, d[..., 2]
-    div = 2.0 * np.sqrt(np.maximum(-0.5 * y, 0.0))
-    div = np.where(div > 0.0, div, 1.0)
-    return 0.5 * (x / div + 1.0), 0.5 * (z / div + 1.0)
-
-
-def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray, wrap_u: bool = True) -> np.ndarray:
-    """Bilinear lookup of ``image`` (H, W, C), row 0 at the top, at texture coordinates (u, v)
-    (v = 0 at the bottom, pixel centres at (i + ½)/W as in Blender); u wraps, v clamps."""
-    h, w = image.shape[:2]
-    fx = u * w - 0.5
-    fy = (1.0 - v) * h - 0.5
-    x0 = np.floor(fx)
-    y0 = np.floor(fy)
-    tx = (fx - x0)[..., None]
-    ty = (fy - y0)[..., None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
-    x1 = x0 + 1
-    y1 = np.clip(y0 + 1, 0, h - 1)
-    y0 = np.clip(y0, 0, h - 1)
-    if wrap_u:
-        x0 %= w
-        x1 %= w
-    else:
-        x0 = np.clip(x0, 0, w - 1)
-        x1 = np.clip(x1, 0, w - 1)
-    top = image[y0, x0] * (1.0 - tx) + image[y0, x1] * tx
-    bottom = image[y1, x0] * (1.0 - tx) + image[y1, x1] * tx
-    return top * (1.0 - ty) + bottom * ty
-
-
 def prefilter(image: np.ndarray, footprint: float, samples: int) -> np.ndarray:
-    """Box-halves an equirectangular ``image`` while its pixels stay smaller than a sample's share
-    of a light pixel (``footprint`` radians / ``samples``): a mip level chosen for the lookup."""
-    target = footprint / max(1, samples)
-    img = np.asarray(image, dtype=np.float32)
-    while img.shape[1] >= 8 and img.shape[0] >= 4 and 2.0 * (TAU / img.shape[1]) <= target:
-        h, w = img.shape[0] // 2 * 2, img.shape[1] // 2 * 2
-        img = img[:h, :w]
-        img = 0.25 * (img[0::2, 0::2] + img[1::2, 0::2] + img[0::2, 1::2] + img[1::2, 1::2])
-    return np.ascontiguousarray(img, dtype=np.float32)
+    """The environment box-filtered to a light-plane sample's footprint (``footprint`` radians per
+    light pixel, ``samples`` per axis): the library's ``prefilter_environment``."""
+    import vitrail.simulate
+
+    return vitrail.simulate.prefilter_environment(image, footprint, samples)
 
 
-def sample_environment(env: np.ndarray, directions: np.ndarray, projection: str = "EQUIRECTANGULAR",
-                       transform: Optional[np.ndarray] = None, translation: Optional[np.ndarray] = None
-                       ) -> np.ndarray:
-    """The mean of ``env`` over each pixel's directions (H_l, W_l, S, 3) → (H_l, W_l, 3).
+def light_plane(env: np.ndarray, matrix_world, light_size: Tuple[int, int], fov: float, samples: int = 1,
+                projection: str = "EQUIRECTANGULAR", transform: Optional[np.ndarray] = None,
+                translation: Optional[np.ndarray] = None) -> np.ndarray:
+    """ℓ (H_l, W_l, 3) behind a window object, sampled from ``env`` by the library
+    (``vitrail.simulate.sample_light_plane``, the module doc's model): ``samples²`` directions per
+    light pixel; ``transform`` / ``translation`` are the world's Mapping node (direction → lookup)."""
+    import vitrail.simulate
 
-    ``transform`` (3, 3) and ``translation`` (3,) map a world direction to the lookup vector (the
-    world's Mapping node); the vector is normalised by the lookup, as in Cycles.
-    """
-    d = directions
-    if transform is not None:
-        d = d @ np.asarray(transform, dtype=np.float64).T
-    if translation is not None:
-        d = d + np.asarray(translation, dtype=np.float64)
-    if projection == "MIRROR_BALL":
-        u, v = mirror_ball_uv(d)
-        values = bilinear(env, u, v, wrap_u=False)
-    else:
-        u, v = equirect_uv(d)
-        values = bilinear(env, u, v, wrap_u=True)
-    return np.ascontiguousarray(values[..., :3].mean(axis=2), dtype=np.float32)
+    w_l, h_l = int(light_size[0]), int(light_size[1])
+    if w_l < 1 or h_l < 1:
+        raise SkyError(f"light plane size must be positive, got {w_l}x{h_l}")
+    if not 0.0 < fov < math.radians(170.0):
+        raise SkyError(f"field of view must lie in (0, 170) degrees, got {math.degrees(fov):.3g}")
+    normal, up = window_view(matrix_world)
+    return vitrail.simulate.sample_light_plane(env, (w_l, h_l), normal=normal, up=up, fov=math.degrees(fov),
+                                               samples=max(1, int(samples)), transform=transform,
+                                               translation=translation, projection=projection.lower())
 
 
 # ------------------------------------------------------------------------------------------------
@@ -208,7 +135,8 @@ def image_array(image, working_space: str) -> np.ndarray:
             rgb = colour.convert(rgb, space, working_space)
     if not np.all(np.isfinite(rgb)):
         rgb = np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0)
-    return rgb
+    # Filtered HDRIs can hold tiny negative values; radiance (and the library's maps) is >= 0.
+    return np.maximum(rgb, 0.0, out=rgb)
 
 
 def bpy_path(image) -> str:
@@ -434,7 +362,7 @@ def is_animated(world) -> bool:
 # ------------------------------------------------------------------------------------------------
 # Panorama of a procedural world, rendered with Cycles
 
-PANO_SCENE = ".vitrail_panorama"
+PANO_SCENE = ".vitrail_panorama"  # vitrail.blender_sky.PANORAMA_SCENE
 
 
 def panorama_width(light_size, fov: float, samples: int) -> int:
@@ -449,64 +377,12 @@ def panorama_width(light_size, fov: float, samples: int) -> int:
 
 
 def render_panorama(world, frame: int, width: int, render_samples: int = 16) -> np.ndarray:
-    """Renders ``world`` as an equirectangular panorama (width × width/2) with Cycles on the CPU at
-    ``frame``, in a temporary scene that is removed afterwards; returns (H, W, 3), row 0 at the top,
-    laid out like an Environment Texture without mapping (the camera is turned so that it is)."""
-    import bpy
+    """``world`` as an equirectangular panorama (width × width/2, row 0 at the top) rendered with
+    Cycles at ``frame`` by the library's one panorama renderer
+    (``vitrail.blender_sky.render_world_panorama``, in a temporary scene removed afterwards)."""
+    from vitrail import blender_sky
 
-    height = max(1, width // 2)
-    scene = bpy.data.scenes.new(PANO_SCENE)
-    cam_data = obj = None
-    fd, path = tempfile.mkstemp(prefix="vitrail_pano_", suffix=".exr")
-    os.close(fd)
-    loaded = None
     try:
-        scene.world = world
-        scene.render.engine = "CYCLES"
-        cy = scene.cycles
-        cy.device = "CPU"
-        cy.samples = max(1, int(render_samples))
-        cy.use_denoising = False
-        cy.use_adaptive_sampling = False
-        cy.pixel_filter_type = "BOX"
-        cy.filter_width = 1.0
-        cy.seed = 0
-        scene.render.resolution_x = width
-        scene.render.resolution_y = height
-        scene.render.resolution_percentage = 100
-        scene.render.film_transparent = False
-        scene.render.use_compositing = False
-        scene.render.use_sequencer = False
-        scene.render.image_settings.file_format = "OPEN_EXR"
-        scene.render.image_settings.color_depth = "32"
-        scene.render.image_settings.exr_codec = "ZIP"
-        cam_data = bpy.data.cameras.new(PANO_SCENE)
-        cam_data.type = "PANO"
-        cam_data.panorama_type = "EQUIRECTANGULAR"
-        obj = bpy.data.objects.new(PANO_SCENE, cam_data)
-        # Turned so that the panorama's pixel (u, v) looks where an Environment Texture's does.
-        obj.rotation_euler = (math.pi / 2, 0.0, -math.pi / 2)
-        scene.collection.objects.link(obj)
-        scene.camera = obj
-        scene.frame_set(int(frame))
-        result = bpy.ops.render.render(write_still=False, scene=scene.name)
-        if "FINISHED" not in result:
-            raise SkyError(f"Cycles could not render the panorama of World '{world.name}' ({result})")
-        bpy.data.images["Render Result"].save_render(path, scene=scene)
-        loaded = bpy.data.images.load(path, check_existing=False)
-        buf = np.empty(width * height * loaded.channels, dtype=np.float32)
-        loaded.pixels.foreach_get(buf)
-        arr = buf.reshape(height, width, loaded.channels)[::-1, :, :3]
-        return np.ascontiguousarray(np.nan_to_num(arr, nan=0.0, posinf=0.0, neginf=0.0), dtype=np.float32)
-    finally:
-        if loaded is not None:
-            bpy.data.images.remove(loaded)
-        if obj is not None:
-            bpy.data.objects.remove(obj)
-        if cam_data is not None:
-            bpy.data.cameras.remove(cam_data)
-        bpy.data.scenes.remove(scene)
-        try:
-            os.remove(path)
-        except OSError:
-            pass
+        return blender_sky.render_world_panorama(world, width, samples=render_samples, frame=frame)
+    except RuntimeError as exc:
+        raise SkyError(str(exc)) from None

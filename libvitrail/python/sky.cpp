@@ -177,7 +177,9 @@ void bindSky(py::module_& m) {
       py::arg("map"), "Statistics of an equirectangular map: its sun, brightest direction, sky mean.");
 
   m.def("sample_light_plane", [](py::object map, std::pair<int, int> light, py::object normal, py::object up,
-                                 double fov, double rotation, int samples, std::pair<double, double> offset) {
+                                 double fov, double rotation, int samples, std::pair<double, double> offset,
+                                 py::object transform, py::object translation, const std::string& projection,
+                                 int threads) {
         const Environment env(imageCopy(map, "sample_light_plane: map"));
         WindowView v;
         v.normal = toDirection(normal, "sample_light_plane: normal");
@@ -187,6 +189,18 @@ void bindSky(py::module_& m) {
         LightPlaneOptions o;
         o.samples = samples;
         o.offset = {offset.first, offset.second};
+        o.projection = environmentProjectionFromName(projection);
+        o.threads = threads;
+        if (!transform.is_none()) {
+          auto m = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(transform);
+          if (!m || m.ndim() != 2 || m.shape(0) != 3 || m.shape(1) != 3)
+            throw py::value_error("sample_light_plane: transform must be a 3x3 matrix");
+          std::copy(m.data(), m.data() + 9, o.lookup.begin());
+        }
+        if (!translation.is_none()) {
+          const Direction t = toDirection(translation, "sample_light_plane: translation");
+          o.lookupOffset = {t[0], t[1], t[2]};
+        }
         Image img = [&] {
           py::gil_scoped_release release;
           return sampleLightPlane(env, v, {light.first, light.second}, o);
@@ -195,8 +209,24 @@ void bindSky(py::module_& m) {
       },
       py::arg("map"), py::arg("light_size"), py::arg("normal") = std::vector<double>{0, -1, 0},
       py::arg("up") = std::vector<double>{0, 0, 1}, py::arg("fov") = 60.0, py::arg("rotation") = 0.0,
-      py::arg("samples") = 4, py::arg("offset") = std::pair<double, double>{0, 0},
-      "The light plane (H_l, W_l, 3) behind a window looking along `normal`; light_size is (W_l, H_l).");
+      py::arg("samples") = 4, py::arg("offset") = std::pair<double, double>{0, 0}, py::kw_only(),
+      py::arg("transform") = py::none(), py::arg("translation") = py::none(),
+      py::arg("projection") = "equirectangular", py::arg("threads") = 0,
+      "The light plane (H_l, W_l, 3) behind a window looking along `normal`; light_size is (W_l, H_l). "
+      "transform (3x3) and translation (3,) map a world direction to the lookup vector (a Blender Mapping "
+      "node's); projection is 'equirectangular' or 'mirror_ball'.");
+
+  m.def("prefilter_environment", [](py::object map, double pixelAngle, int samples) {
+        Image img = imageCopy(map, "prefilter_environment: map");
+        Image out = [&] {
+          py::gil_scoped_release release;
+          return prefilterEnvironment(img, pixelAngle, samples);
+        }();
+        return toArray(std::move(out));
+      },
+      py::arg("map"), py::arg("pixel_angle"), py::arg("samples") = 1,
+      "An equirectangular map (H, W, 3) box-halved while its pixels stay smaller than pixel_angle / samples "
+      "radians (a light-plane sample): the mip level a light plane reads without aliasing.");
 
   m.def("light_plane_direction", [](std::pair<int, int> light, double x, double y, py::object normal, py::object up,
                                     double fov) {

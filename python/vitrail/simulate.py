@@ -502,10 +502,39 @@ def light_plane(hdri, light_size, *, normal=WINDOW_NORMAL, up=(0.0, 0.0, 1.0), f
                 rotation: float = 0.0, samples: int = 4, offset=(0.0, 0.0)) -> _np.ndarray:
     """The light plane ``(H_l, W_l, 3)`` behind a window, sampled from an equirectangular map
     (no time-lapse: the map as it is). See :func:`natural_illumination` for the window keywords."""
-    env = load_hdri(hdri)
+    return sample_light_plane(load_hdri(hdri), light_size, normal=normal, up=up, fov=fov, rotation=rotation,
+                              samples=samples, offset=offset)
+
+
+def sample_light_plane(env, light_size, *, normal=WINDOW_NORMAL, up=(0.0, 0.0, 1.0), fov: float = 60.0,
+                       rotation: float = 0.0, samples: int = 4, offset=(0.0, 0.0), transform=None,
+                       translation=None, projection: str = "equirectangular", threads: int = 0) -> _np.ndarray:
+    """The light plane ``(H_l, W_l, 3)`` behind a window from an environment array ``(H, W, 3)``.
+
+    The one light-plane model of VITRAIL (the Blender node and the time-lapse use it too): the
+    window looks along ``normal`` with ``up``; light pixel (j, i) looks along
+    ``normalize(n + x r + y up')``, ``x = (2 (j + ½) / W_l − 1) tan(fov / 2)``,
+    ``y = (1 − 2 (i + ½) / H_l) tan(fov / 2) H_l / W_l``, ``r = n × up'``; ``fov`` is horizontal,
+    in degrees. Each pixel averages ``samples²`` stratified directions. ``rotation`` turns the map
+    about +Z (degrees); ``transform`` (3 × 3) and ``translation`` then map the direction to the
+    lookup vector as a Blender Mapping node does. ``projection``: "equirectangular" (Blender's
+    mapping) or "mirror_ball".
+    """
     w, h = (int(v) for v in light_size)
-    return _vitrail.sample_light_plane(env, (w, h), tuple(normal), tuple(up), float(fov), float(rotation),
-                                       int(samples), tuple(float(v) for v in offset))
+    return _vitrail.sample_light_plane(_np.ascontiguousarray(env, dtype=_np.float32), (w, h),
+                                       tuple(float(v) for v in normal), tuple(float(v) for v in up), float(fov),
+                                       float(rotation), int(samples), tuple(float(v) for v in offset),
+                                       transform=None if transform is None else _np.asarray(transform, _np.float64),
+                                       translation=None if translation is None else
+                                       tuple(float(v) for v in translation),
+                                       projection=str(projection), threads=int(threads))
+
+
+def prefilter_environment(env, pixel_angle: float, samples: int = 1) -> _np.ndarray:
+    """``env`` (H, W, 3) box-halved while its pixels stay smaller than a light-plane sample
+    (``pixel_angle`` radians per light pixel / ``samples``): read without aliasing."""
+    return _vitrail.prefilter_environment(_np.ascontiguousarray(env, dtype=_np.float32), float(pixel_angle),
+                                          int(samples))
 
 
 def solar_position(day_of_year: float, solar_hour: float, latitude: float):
@@ -520,4 +549,4 @@ __all__ = [
     "observe", "patterns",
 ]
 __all__ += ["BUNDLED_HDRIS", "FramesInfo", "condition_numbers", "hdri_path", "light_plane", "load_hdri",
-            "natural_illumination", "sky_hdri", "solar_position"]
+            "natural_illumination", "prefilter_environment", "sample_light_plane", "sky_hdri", "solar_position"]

@@ -27,32 +27,50 @@ def _compare(mine, ref):
     return rel, corr, ratio
 
 
+def _directions(matrix, light, fov):
+    """World directions (H_l, W_l, 3) of the light pixels' centres, from the library's model."""
+    import vitrail
+
+    normal, up = sky.window_view(matrix)
+    return np.array([[vitrail._vitrail.light_plane_direction(light, i + 0.5, j + 0.5, normal, up, math.degrees(fov))
+                      for i in range(light[0])] for j in range(light[1])])
+
+
 def test_light_plane_directions_follow_the_window_frame():
     # A window stood up facing -Y (plane rotated 90° about X): the sky behind it is +Y.
     m = np.eye(4)
     m[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
-    d = sky.light_plane_directions(m, (4, 2), math.radians(90), samples=1)
-    assert d.shape == (2, 4, 1, 3)
+    d = _directions(m, (4, 2), math.radians(90))
+    assert d.shape == (2, 4, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0, rtol=1e-12)
     assert np.all(d[..., 1] > 0)                      # all behind the window (+Y)
-    assert np.all(d[:, 0, 0, 0] < 0) and np.all(d[:, -1, 0, 0] > 0)   # column 0 on the left (-X)
-    assert np.all(d[0, :, 0, 2] > 0) and np.all(d[-1, :, 0, 2] < 0)   # row 0 at the top (+Z)
+    assert np.all(d[:, 0, 0] < 0) and np.all(d[:, -1, 0] > 0)   # column 0 on the left (-X)
+    assert np.all(d[0, :, 2] > 0) and np.all(d[-1, :, 2] < 0)   # row 0 at the top (+Z)
     # The outer pixel centres sit at 3/4 of tan(45°) on X: the field of view spans the plane.
-    np.testing.assert_allclose(d[0, -1, 0, 0] / d[0, -1, 0, 1], 0.75, rtol=1e-12)
+    np.testing.assert_allclose(d[0, -1, 0] / d[0, -1, 1], 0.75, rtol=1e-12)
     # Scale and translation of the object do not matter; a degenerate matrix is refused.
     m2 = m.copy()
     m2[:3, :3] *= 3.0
     m2[:3, 3] = (5, 6, 7)
-    np.testing.assert_allclose(sky.light_plane_directions(m2, (4, 2), math.radians(90)), d, atol=1e-12)
+    np.testing.assert_allclose(_directions(m2, (4, 2), math.radians(90)), d, atol=1e-12)
     with pytest.raises(sky.SkyError, match="degenerate"):
-        sky.light_plane_directions(np.zeros((4, 4)), (4, 2), 1.0)
+        sky.window_view(np.zeros((4, 4)))
 
 
 def test_equirect_lookup_is_cycles_convention():
-    # The centre of an equirectangular image faces +X, u = 0.25 faces +Y, the top row is +Z.
-    u, v = sky.equirect_uv(np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]))
-    np.testing.assert_allclose(u[:2], [0.5, 0.25])
-    np.testing.assert_allclose(v, [0.5, 0.5, 1.0])
+    # The centre of an equirectangular image faces +X, u = 0.25 faces +Y, the top row is +Z: a map
+    # whose colour encodes its column reads back at those columns through the library's sampler.
+    import vitrail.simulate
+
+    h, w = 64, 128
+    env = np.zeros((h, w, 3), np.float32)
+    env[..., 0] = (np.arange(w) + 0.5)[None, :] / w     # u
+    env[..., 1] = 1.0 - (np.arange(h) + 0.5)[:, None] / h  # v, from the bottom
+    def look(direction, up):
+        return vitrail.simulate.sample_light_plane(env, (1, 1), normal=direction, up=up, fov=1.0, samples=1)[0, 0]
+    np.testing.assert_allclose(look((1, 0, 0), (0, 0, 1))[:2], [0.5, 0.5], atol=0.01)
+    np.testing.assert_allclose(look((0, 1, 0), (0, 0, 1))[:2], [0.25, 0.5], atol=0.01)
+    assert look((0, 0, 1), (0, 1, 0))[1] > 0.98
 
 
 @pytest.mark.parametrize("rotation_z, window_rotation, projection", [

@@ -7,6 +7,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <exception>
 #include <set>
@@ -256,23 +257,78 @@ Direction Environment::directionAt(double u, double v) {
   return {std::cos(theta) * std::cos(phi), std::cos(theta) * std::sin(phi), std::sin(theta)};
 }
 
-std::array<float, 3> Environment::sample(const Direction& d) const {
-  const auto uv = uvOf(d);
-  const int W = rgb_.width(), H = rgb_.height();
-  // Pixel centres at (j + ½) / W, row i at v = 1 − (i + ½) / H.
-  const double fx = uv[0] * W - 0.5, fy = (1.0 - uv[1]) * H - 0.5;
+namespace {
+
+// Bilinear lookup of an (H, W, 3) map at texture coordinates (u, v), v from the bottom, pixel
+// centres at (j + ½) / W and row i at v = 1 − (i + ½) / H (Blender's); u wraps or clamps.
+std::array<float, 3> bilinearAt(const Image& rgb, double u, double v, bool wrapU) {
+  const int W = rgb.width(), H = rgb.height();
+  const double fx = u * W - 0.5, fy = (1.0 - v) * H - 0.5;
   const double x0f = std::floor(fx), y0f = std::floor(fy);
   const double sx = fx - x0f, sy = fy - y0f;
-  int x0 = int(x0f) % W;
-  if (x0 < 0) x0 += W;
-  const int x1 = (x0 + 1) % W;
+  int x0, x1;
+  if (wrapU) {
+    x0 = int(x0f) % W;
+    if (x0 < 0) x0 += W;
+    x1 = (x0 + 1) % W;
+  } else {
+    x0 = std::clamp(int(x0f), 0, W - 1);
+    x1 = std::clamp(int(x0f) + 1, 0, W - 1);
+  }
   const int y0 = std::clamp(int(y0f), 0, H - 1), y1 = std::clamp(int(y0f) + 1, 0, H - 1);
   std::array<float, 3> out{};
   for (int c = 0; c < 3; ++c) {
-    const double a = rgb_.at(y0, x0, c), b = rgb_.at(y0, x1, c), e = rgb_.at(y1, x0, c), f = rgb_.at(y1, x1, c);
+    const double a = rgb.at(y0, x0, c), b = rgb.at(y0, x1, c), e = rgb.at(y1, x0, c), f = rgb.at(y1, x1, c);
     out[c] = float((a + (b - a) * sx) * (1 - sy) + (e + (f - e) * sx) * sy);
   }
   return out;
+}
+
+}  // namespace
+
+std::array<float, 3> Environment::sample(const Direction& d) const {
+  const auto uv = uvOf(d);
+  return bilinearAt(rgb_, uv[0], uv[1], true);
+}
+
+std::array<float, 3> Environment::sample(const Direction& v, EnvironmentProjection projection) const {
+  if (projection == EnvironmentProjection::Equirectangular) return sample(v);
+  // Cycles' direction_to_mirrorball: the ball is seen from −Y, its centre faces the viewer.
+  const double n = norm(v);
+  const double x = v[0] / n, y = v[1] / n - 1.0, z = v[2] / n;
+  double div = 2.0 * std::sqrt(std::max(-0.5 * y, 0.0));
+  if (!(div > 0)) div = 1.0;
+  return bilinearAt(rgb_, 0.5 * (x / div + 1.0), 0.5 * (z / div + 1.0), false);
+}
+
+EnvironmentProjection environmentProjectionFromName(const std::string& name) {
+  std::string n;
+  for (char c : name) n += char(std::tolower(static_cast<unsigned char>(c)));
+  if (n == "equirectangular") return EnvironmentProjection::Equirectangular;
+  if (n == "mirror_ball") return EnvironmentProjection::MirrorBall;
+  throw InvalidArgument("unknown environment projection '" + name + "'; expected 'equirectangular' or 'mirror_ball'");
+}
+
+Image prefilterEnvironment(const Image& map, double pixelAngle, int samples) {
+  require(map.channels() == 3 && map.width() >= 1 && map.height() >= 1,
+          "prefilter_environment: expected an (H, W, 3) map, got (", map.height(), ", ", map.width(), ", ",
+          map.channels(), ")");
+  require(std::isfinite(pixelAngle) && pixelAngle > 0, "prefilter_environment: pixel angle must be positive, got ",
+          pixelAngle);
+  require(samples >= 1, "prefilter_environment: samples must be >= 1, got ", samples);
+  const double target = pixelAngle / samples;
+  Image img = map;
+  while (img.width() >= 8 && img.height() >= 4 && 2.0 * (2 * kPi / img.width()) <= target) {
+    const int H = img.height() / 2, W = img.width() / 2;
+    Image half(H, W, 3);
+    for (int i = 0; i < H; ++i)
+      for (int j = 0; j < W; ++j)
+        for (int c = 0; c < 3; ++c)
+          half.at(i, j, c) = 0.25f * (img.at(2 * i, 2 * j, c) + img.at(2 * i + 1, 2 * j, c) +
+                                      img.at(2 * i, 2 * j + 1, c) + img.at(2 * i + 1, 2 * j + 1, c));
+    img = std::move(half);
+  }
+  return img;
 }
 
 void Environment::analyse() {
@@ -366,11 +422,12 @@ Direction lightPlaneDirection(const WindowView& view, Size2 light, double x, dou
 namespace {
 
 // Renders one light plane: `radiance(d)` gives the environment's radiance in world direction d.
+// Rows [i0, i1) only when given (sampleLightPlane renders rows in parallel).
 template <class Radiance>
 void renderPlane(const ViewFrame& f, Size2 light, int s, std::array<double, 2> offset, const Radiance& radiance,
-                 float* out) {
+                 float* out, int i0 = 0, int i1 = -1) {
   const double inv = 1.0 / (double(s) * s);
-  for (int i = 0; i < light.height; ++i)
+  for (int i = i0; i < (i1 < 0 ? light.height : i1); ++i)
     for (int j = 0; j < light.width; ++j) {
       double acc[3] = {0, 0, 0};
       for (int b = 0; b < s; ++b)
@@ -386,15 +443,35 @@ void renderPlane(const ViewFrame& f, Size2 light, int s, std::array<double, 2> o
 
 }  // namespace
 
+double lightPixelAngle(const WindowView& view, Size2 light) {
+  viewFrame(view, light);  // validates
+  return view.fov * kDeg / light.width;
+}
+
 Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 light, const LightPlaneOptions& options) {
   const ViewFrame f = viewFrame(view, light);
   require(options.samples >= 1 && options.samples <= 64, "sample_light_plane: samples must be in [1, 64], got ",
           options.samples);
   require(std::isfinite(options.offset[0]) && std::isfinite(options.offset[1]),
           "sample_light_plane: offset must be finite");
+  for (double v : options.lookup) require(std::isfinite(v), "sample_light_plane: the lookup transform must be finite");
+  for (double v : options.lookupOffset)
+    require(std::isfinite(v), "sample_light_plane: the lookup translation must be finite");
+  const auto& M = options.lookup;
+  const auto& t = options.lookupOffset;
+  const bool identity = M == std::array<double, 9>{1, 0, 0, 0, 1, 0, 0, 0, 1} && t == std::array<double, 3>{0, 0, 0};
+  const auto radiance = [&](const Direction& world) {
+    const Direction d = rotateZ(world, -view.rotation);
+    if (identity) return env.sample(d, options.projection);
+    const Direction v{M[0] * d[0] + M[1] * d[1] + M[2] * d[2] + t[0], M[3] * d[0] + M[4] * d[1] + M[5] * d[2] + t[1],
+                      M[6] * d[0] + M[7] * d[1] + M[8] * d[2] + t[2]};
+    if (!(norm(v) > 0)) return std::array<float, 3>{0, 0, 0};  // a lookup of the zero vector: black
+    return env.sample(v, options.projection);
+  };
   Image out(light.height, light.width, 3);
-  renderPlane(f, light, options.samples, options.offset,
-              [&](const Direction& d) { return env.sample(rotateZ(d, -view.rotation)); }, out.data());
+  parallelFor(0, light.height, options.threads, [&](std::int64_t i, int) {
+    renderPlane(f, light, options.samples, options.offset, radiance, out.data(), int(i), int(i) + 1);
+  });
   return out;
 }
 

@@ -75,6 +75,16 @@ SunPosition positionOf(const Direction& d);
 /// \throw InvalidArgument if latitude is outside [−90, 90] or a value is not finite.
 SunPosition solarPosition(double dayOfYear, double solarHour, double latitude);
 
+/// How an environment map is laid out (Blender's Environment Texture projections).
+enum class EnvironmentProjection {
+  Equirectangular,  ///< the mapping of the file comment
+  MirrorBall,       ///< a chrome ball seen from −Y (Cycles' `direction_to_mirrorball`); u clamps
+};
+
+/// "equirectangular" / "mirror_ball" (Blender's EQUIRECTANGULAR / MIRROR_BALL, any case).
+/// \throw InvalidArgument naming the unknown name and the known ones.
+EnvironmentProjection environmentProjectionFromName(const std::string& name);
+
 /// \brief An equirectangular environment map (Blender's mapping, see the file comment).
 class Environment {
  public:
@@ -86,6 +96,8 @@ class Environment {
   const Image& image() const { return rgb_; }
   /// Bilinear radiance in direction `d` (wraps in azimuth, clamps at the poles).
   std::array<float, 3> sample(const Direction& d) const;
+  /// Bilinear radiance of a map in `projection` for the lookup vector `v` (any length).
+  std::array<float, 3> sample(const Direction& v, EnvironmentProjection projection) const;
   /// Map coordinates (u, v) ∈ [0, 1)² of direction d (v from the bottom).
   static std::array<double, 2> uvOf(const Direction& d);
   /// Direction of map coordinates (u, v).
@@ -130,7 +142,23 @@ struct WindowView {
 struct LightPlaneOptions {
   int samples = 4;                      ///< stratified samples per pixel and axis (s × s)
   std::array<double, 2> offset{0, 0};   ///< shift of the environment in light pixels (parallax)
+  /// World direction d → lookup vector `lookup · d + lookupOffset` (row-major 3 × 3), after
+  /// `WindowView::rotation`: what a Blender Mapping node in front of an Environment Texture does
+  /// (the lookup normalises the vector, as Cycles does). Identity by default.
+  std::array<double, 9> lookup{1, 0, 0, 0, 1, 0, 0, 0, 1};
+  std::array<double, 3> lookupOffset{0, 0, 0};
+  EnvironmentProjection projection = EnvironmentProjection::Equirectangular;
+  int threads = 0;                      ///< rows in parallel (0 = all cores)
 };
+
+/// A copy of an equirectangular `map` box-halved (2 × 2 means) while its pixels stay smaller
+/// than a light-plane sample (`pixelAngle` / `samples` radians): the mip level a light plane of
+/// that resolution reads without aliasing (a 4k HDRI behind a 16² plane would otherwise be
+/// point-sampled). Stops at 8 × 4. Returns the map unchanged when it is coarse enough already.
+Image prefilterEnvironment(const Image& map, double pixelAngle, int samples);
+
+/// Angular size (radians) of the light plane's central pixel: fov / W_l.
+double lightPixelAngle(const WindowView& view, Size2 light);
 
 /// Direction of light-plane position (x, y) in pixels (pixel centres at +½) for `view`.
 Direction lightPlaneDirection(const WindowView& view, Size2 light, double x, double y);
