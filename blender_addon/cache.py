@@ -78,12 +78,15 @@ def file_key(path: str) -> Tuple[str, int, int]:
 
 class LoadedLtm:
     """An LTM file as the node uses it: its level-of-detail pyramid (``vitrail.lod_pyramid``,
-    level 0 the file's LTM; built once per version of the file) and each level's transmittance
-    (the level relit by a white sky, averaged over channels: its rows' masses)."""
+    level 0 the file's LTM; built once per version of the file), each level's transmittance
+    (the level relit by a white sky, averaged over channels: its rows' masses) and, per level
+    relit so far, a ``vitrail.PreparedRelighter`` (the per-frame fastest layout; built on the
+    level's first relight, kept across frames, dropped with this object when the file changes)."""
 
     def __init__(self, ltm):
         import vitrail
 
+        self.color_space = ltm.color_space
         # The pyramid holds its own copy of level 0: keep only the pyramid (the file's Ltm is dropped).
         self.pyramid = vitrail.lod_pyramid(ltm)
         self.ltm = self.pyramid.level(0)
@@ -92,11 +95,32 @@ class LoadedLtm:
             w_l, h_l = self.pyramid.level(k).geometry.light_size
             white = np.ones((h_l, w_l, 1), np.float32)
             self.alphas.append(np.ascontiguousarray(self.pyramid.relight(white, k).mean(axis=-1), dtype=np.float32))
+        self._relighters = {}
+
+    def relighter(self, level: int, precision: str = "float16"):
+        """The prepared relighter of ``level`` at ``precision`` (made on first use)."""
+        r = self._relighters.get((level, precision))
+        if r is None:
+            import vitrail
+
+            r = vitrail.PreparedRelighter(self.pyramid.level(level), precision=precision)
+            self._relighters[(level, precision)] = r
+        return r
+
+    def relight(self, light: np.ndarray, level: int, precision: str = "float16") -> np.ndarray:
+        """Level ``level`` relit by ``light`` (at level 0's light size, or at the level's):
+        "float16" weights (relative error <= 2^-11 of T l, the fast default) or "float32" (exact)."""
+        import vitrail
+
+        g = self.pyramid.level(level).geometry
+        if level > 0 and tuple(light.shape[1::-1]) != tuple(g.light_size):
+            light = vitrail.pool_light(light, level)
+        return self.relighter(level, precision).relight(light)
 
     @property
     def nbytes(self) -> int:
-        """Bytes of every level's coefficients (``LodPyramid.nbytes``)."""
-        return int(self.pyramid.nbytes)
+        """Bytes of every level's coefficients (``LodPyramid.nbytes``) and prepared layouts."""
+        return int(self.pyramid.nbytes) + sum(int(r.nbytes) for r in self._relighters.values())
 
 
 def load_ltm(path: str):

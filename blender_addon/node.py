@@ -77,7 +77,7 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
                                    description="The object whose transform places the window (default: the first "
                                                "object using this material)")
     field_of_view: FloatProperty(name="Field of View", subtype="ANGLE", default=math.radians(90.0),
-                                 min=math.radians(1.0), max=math.radians(179.0), update=_on_edit,
+                                 min=math.radians(1.0), max=math.radians(169.0), update=_on_edit,
                                  description="Horizontal angle of sky the light plane spans behind the window")
     exposure: FloatProperty(name="Exposure", default=0.0, soft_min=-10.0, soft_max=10.0, update=_on_edit,
                             description="Stops applied to the sky before relighting")
@@ -92,6 +92,11 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
     lod_bias: FloatProperty(name="LOD Bias", default=0.0, soft_min=-2.0, soft_max=2.0, update=_on_edit,
                             description="Added to log2(LTM pixels per screen pixel) before rounding down (automatic "
                                         "mode): negative keeps more detail, positive saves more time and memory")
+    precision: EnumProperty(
+        name="Precision", update=_on_edit, default="FLOAT16",
+        items=[("FLOAT16", "Half", "Weights in half precision: relative error at most 2^-11 (about 0.05 %) of each "
+                                   "relit pixel, the fastest for animation"),
+               ("FLOAT32", "Full", "Weights in single precision: exactly the LTM")])
     sky_samples: IntProperty(name="Sky Samples", default=3, min=1, max=16, update=_on_edit,
                              description="Directions per light pixel, per axis, averaged over its footprint")
     render_samples: IntProperty(name="Panorama Samples", default=16, min=1, max=4096, update=_on_edit,
@@ -169,6 +174,7 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
     def draw_buttons_ext(self, context, layout):
         self.draw_buttons(context, layout)
         layout.prop(self, "lod_bias")
+        layout.prop(self, "precision")
         layout.prop(self, "sky_samples")
         layout.prop(self, "render_samples")
 
@@ -298,8 +304,7 @@ def _sampled(env_key, env, dirs_args, projection="EQUIRECTANGULAR", transform=No
     """ℓ sampled from an environment; cached by the environment's key and the lookup's inputs,
     so an unchanged frame does not redo the lookups (they dominate an update's cost)."""
     def _sample():
-        dirs = sky.light_plane_directions(*dirs_args)
-        light = sky.sample_environment(env, dirs, projection, transform, translation)
+        light = sky.light_plane(env, *dirs_args, projection, transform, translation)
         light.setflags(write=False)  # shared through the cache
         return light
 
@@ -378,16 +383,18 @@ def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
     if node.color_handling == "NONE":
         ltm_cs = ws
     else:
-        ltm_cs = colour.ltm_space(ltm, node.ltm_color_space if node.color_handling == "OVERRIDE" else "")
+        ltm_cs = colour.ltm_space(loaded, node.ltm_color_space if node.color_handling == "OVERRIDE" else "")
     light = light * np.float32(2.0 ** node.exposure)
     l_in = colour.light_for_ltm(light, ltm.channels, ws, ltm_cs)
     level = choice.level
     # The camera is not in the key: moving it re-relights only when it changes the level.
-    key = (ltm_key, cache.array_key(l_in), level, ws, ltm_cs)
+    precision = node.precision.lower()
+    key = (ltm_key, cache.array_key(l_in), level, precision, ws, ltm_cs)
 
     def _relight():
-        # Level k: the coarsened LTM relit from the light plane pooled to its light size.
-        rgb = colour.relit_for_blender(loaded.pyramid.relight(l_in, level), ltm_cs, ws)
+        # Level k: the coarsened LTM relit from the light plane pooled to its light size, through
+        # the level's prepared relighter (kept across frames).
+        rgb = colour.relit_for_blender(loaded.relight(l_in, level, precision), ltm_cs, ws)
         rgba = np.concatenate([rgb, loaded.alphas[level][..., None]], axis=-1)
         return np.ascontiguousarray(rgba, dtype=np.float32)
 

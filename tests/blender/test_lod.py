@@ -80,7 +80,8 @@ def test_far_window_is_coarser_and_renders_within_the_stated_psnr(scene, big_ltm
     light, _ = node_mod.sky_light(vw, scene, bpy.context.evaluated_depsgraph_get(), ltm.geometry.light_size,
                                   np.array(obj.matrix_world))
     expected = ltm.level(2).relight(vitrail.pool_light(light, 2))
-    np.testing.assert_allclose(far_image[..., :3], expected, rtol=1e-5, atol=1e-7)
+    # The node's default half-precision weights: relative error <= 2^-11 of T l.
+    np.testing.assert_allclose(far_image[..., :3], expected, rtol=2.0 ** -11, atol=1e-7)
 
     auto = scenes.render(scene, 16)[..., :3]
     vw.lod_mode = "MANUAL"                                                        # level 0 from far away

@@ -14,6 +14,8 @@ from blender_addon import cache, node as node_mod
 AP1_TO_REC709 = np.array([[1.70505, -0.62179, -0.08326],
                           [-0.13026, 1.14080, -0.01055],
                           [-0.02400, -0.12897, 1.15297]])
+#: The bound of the node's default precision (PreparedRelighter, float16 weights): |error| <= 2^-11 T l.
+HALF = 2.0 ** -11
 
 
 def _uniform_world(scene, rgb, strength=1.0):
@@ -38,12 +40,29 @@ def test_image_equals_library_relight_of_the_same_ltm_and_light(scene, ltm_file)
     expected = ltm.relight(light * 2.0 ** 0.5)
     got = node_mod.read_image(vw)
     assert got.shape == (32, 32, 4)
-    # Tolerance: float32 storage of the same numbers (1e-6 relative).
-    np.testing.assert_allclose(got[..., :3], expected, rtol=1e-5, atol=1e-7)
+    # Tolerance: the node's default half-precision weights (relative error <= 2^-11 of T l).
+    np.testing.assert_allclose(got[..., :3], expected, rtol=HALF, atol=1e-7)
     # Alpha is the transmittance: each row's mass, averaged over channels.
     mass = ltm.band().sum(axis=(3, 4)).mean(axis=-1)
     np.testing.assert_allclose(got[..., 3], mass, rtol=1e-5, atol=1e-7)
     assert got[..., 3].min() == 0.0 and got[..., 3].max() > 0.3  # lead came and glass
+
+
+def test_full_precision_is_the_library_relight(scene, ltm_file):
+    path, ltm = ltm_file
+    scenes.env_world(scene, scenes.hdri("courtyard"), rotation_z=0.3)
+    obj, _mat, vw = scenes.window(scene)
+    vw.filepath = path
+    half = node_mod.read_image(vw)[..., :3]
+    vw.precision = "FLOAT32"
+    light, _ = node_mod.sky_light(vw, scene, bpy.context.evaluated_depsgraph_get(), ltm.geometry.light_size,
+                                  np.array(obj.matrix_world))
+    expected = ltm.relight(light)
+    full = node_mod.read_image(vw)[..., :3]
+    # Float32 storage of the same numbers (1e-6 relative), and half precision is not that exact.
+    np.testing.assert_allclose(full, expected, rtol=1e-5, atol=1e-7)
+    assert np.abs(half - expected).max() > np.abs(full - expected).max()
+    assert np.all(np.abs(half - expected) <= HALF * expected + 1e-7)
 
 
 def test_uniform_sky_gives_row_masses_times_colour(scene, ltm_file):
@@ -53,7 +72,7 @@ def test_uniform_sky_gives_row_masses_times_colour(scene, ltm_file):
     vw.filepath = path
     band = ltm.band()  # (H, W, C, w, w): independent of relight()
     expected = band.sum(axis=(3, 4)) * np.array([0.4, 1.0, 2.0], np.float32)
-    np.testing.assert_allclose(node_mod.read_image(vw)[..., :3], expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(node_mod.read_image(vw)[..., :3], expected, rtol=HALF, atol=1e-7)
 
 
 def test_grey_ltm_sees_the_mean_of_the_sky(scene, tmp_path):
@@ -69,7 +88,7 @@ def test_grey_ltm_sees_the_mean_of_the_sky(scene, tmp_path):
     expected = ltm.relight(light.mean(axis=-1, keepdims=True))[..., 0]
     got = node_mod.read_image(vw)
     for c in range(3):
-        np.testing.assert_allclose(got[..., c], expected, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(got[..., c], expected, rtol=HALF, atol=1e-7)
 
 
 def test_manual_level_relights_the_pyramid_level(scene, ltm_file):
@@ -90,7 +109,7 @@ def test_manual_level_relights_the_pyramid_level(scene, ltm_file):
     depsgraph = bpy.context.evaluated_depsgraph_get()
     light, _ = node_mod.sky_light(vw, scene, depsgraph, ltm.geometry.light_size, np.array(obj.matrix_world))
     expected = ltm.level(1).relight(vitrail.pool_light(light, 1))
-    np.testing.assert_allclose(small[..., :3], expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(small[..., :3], expected, rtol=HALF, atol=1e-7)
     # Pooling keeps each row's mass: alpha is the box-filtered full-resolution alpha.
     np.testing.assert_allclose(small[..., 3], full[..., 3].reshape(16, 2, 16, 2).mean(axis=(1, 3)), atol=1e-6)
     # Beyond the pyramid (32x32 stops at 16x16): the coarsest level, and the status says so.
@@ -118,7 +137,7 @@ def test_acescg_working_space_converts_to_and_from_the_ltm_space(scene, ltm_file
         # 'Raw' skips both conversions.
         vw.color_handling = "NONE"
         np.testing.assert_allclose(node_mod.read_image(vw)[..., :3], ltm.band().sum(axis=(3, 4)) * sky_ap1,
-                                   rtol=1e-5, atol=1e-7)
+                                   rtol=HALF, atol=1e-7)
     finally:
         bpy.ops.wm.set_working_color_space(working_space="Linear Rec.709", convert_colors=False)
 
@@ -127,6 +146,7 @@ def test_colour_override_names_the_ltm_space(scene, ltm_file):
     path, ltm = ltm_file
     _uniform_world(scene, (0.5, 0.5, 0.5))
     _obj, _mat, vw = scenes.window(scene)
+    vw.precision = "FLOAT32"  # what is tested is the conversion: no half-precision error mixed across channels
     vw.filepath = path
     rec709 = node_mod.read_image(vw)[..., :3]
     vw.color_handling = "OVERRIDE"
@@ -139,6 +159,40 @@ def test_colour_override_names_the_ltm_space(scene, ltm_file):
     expected = vitrail.convert_colorspace(np.ascontiguousarray(relit, np.float32), "ACEScg", "Linear Rec.709")
     np.testing.assert_allclose(node_mod.read_image(vw)[..., :3], expected, rtol=1e-4, atol=1e-6)
     assert np.abs(expected - rec709).max() > 1e-3
+
+
+@pytest.mark.parametrize("how", ["saved", "tiled"])
+def test_window_recorded_in_acescg_relights_as_acescg(scene, tmp_path, how):
+    """An LTM file whose weights are ACEScg (saved so, or recovered tile by tile in an ACEScg
+    working space) is read as ACEScg with no override: the node converts the Rec.709 sky into
+    ACEScg before relighting and the relit image back, against the same conversion done here."""
+    import vitrail
+    import vitrail.simulate as sim
+
+    path = str(tmp_path / f"acescg_{how}.exr")
+    g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(8, 8), window=3)
+    truth = sim.glass(g, channels=3, material="heterogeneous", seed=4).ltm
+    if how == "saved":
+        truth.save(path, color_space="ACEScg")
+    else:
+        L = sim.patterns("gaussian", 24, light_size=g.light_size, channels=1, seed=5)
+        vitrail.recover_tiled(sim.observe(truth, L, noise=0.0, seed=6), L, g, path, tile=8,
+                              color_space="ACEScg")
+    ltm = vitrail.load(path)
+    assert ltm.color_space == "ACEScg"
+    scenes.env_world(scene, scenes.hdri("courtyard"))
+    obj, _mat, vw = scenes.window(scene)
+    vw.precision = "FLOAT32"
+    vw.filepath = path
+    assert vw.status_level == "OK" and "ACEScg" in vw.status, vw.status
+    light, _ = node_mod.sky_light(vw, scene, bpy.context.evaluated_depsgraph_get(), g.light_size,
+                                  np.array(obj.matrix_world))
+    relit = ltm.relight(vitrail.convert_colorspace(light, "Linear Rec.709", "ACEScg"))
+    expected = vitrail.convert_colorspace(relit, "ACEScg", "Linear Rec.709")
+    got = node_mod.read_image(vw)[..., :3]
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
+    # Read as Rec.709 (the bug this guards against), the image would differ visibly.
+    assert np.abs(ltm.relight(light) - got).max() > 1e-2 * got.max()
 
 
 def test_only_what_changed_is_relit(scene, ltm_file):

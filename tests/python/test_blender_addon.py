@@ -25,7 +25,7 @@ pytestmark = pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason=
 def test_blender_module(module):
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "2")
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rootdir", BLENDER_TESTS,
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-ra", "-p", "no:cacheprovider", "--rootdir", BLENDER_TESTS,
                            os.path.join(BLENDER_TESTS, module)],
                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
     lines = [l for l in proc.stdout.splitlines() if not l.startswith("Fra:")]

@@ -231,7 +231,9 @@ def test_batch_and_chain_match_single_solves(rng):
     chained, rep_c = vitrail.l1ball_gram(Q, q, 0.8, chain=True)
     for j in range(n):
         a, _ = vitrail.l1ball_gram(Q, q[:, j], 0.8)
-        np.testing.assert_array_equal(alpha[:, j], a)
+        # The same problem solved in a batch and alone: equal to rounding (the batch reuses the
+        # solver's buffers; on some BLAS kernels Q itself differs by an ulp from run to run).
+        np.testing.assert_allclose(alpha[:, j], a, rtol=1e-12, atol=1e-15)
         assert f(Q, q[:, j], chained[:, j]) == pytest.approx(f(Q, q[:, j], a), rel=1e-10, abs=1e-12)
     assert rep["objective"].shape == (n,)
 
