@@ -10,6 +10,7 @@
 #include <cctype>
 #include <cmath>
 #include <exception>
+#include <mutex>
 #include <set>
 
 #include "vitrail/simulate/noise.h"
@@ -81,11 +82,12 @@ ViewFrame viewFrame(const WindowView& v, Size2 light) {
   return f;
 }
 
-Direction frameDirection(const ViewFrame& f, Size2 light, double x, double y) {
+Direction frameDirection(const ViewFrame& f, Size2 light, double x, double y, bool unit = true) {
   const double tx = (2.0 * x / light.width - 1.0) * f.tanX;
   const double ty = (1.0 - 2.0 * y / light.height) * f.tanY;
-  return normalized({f.n[0] + tx * f.r[0] + ty * f.u[0], f.n[1] + tx * f.r[1] + ty * f.u[1],
-                     f.n[2] + tx * f.r[2] + ty * f.u[2]});
+  const Direction d{f.n[0] + tx * f.r[0] + ty * f.u[0], f.n[1] + tx * f.r[1] + ty * f.u[1],
+                    f.n[2] + tx * f.r[2] + ty * f.u[2]};
+  return unit ? normalized(d) : d;
 }
 
 // Light-plane pixel coordinates of direction d, false if it is not in front of the window.
@@ -240,8 +242,13 @@ Environment::Environment(Image rgb) : rgb_(std::move(rgb)) {
       for (int c = 0; c < 3; ++c, ++p)
         require(std::isfinite(*p) && *p >= 0, "Environment: pixel (x=", x, ", y=", y, ") channel ", c, " is ", *p,
                 ", expected a finite radiance >= 0");
-  analyse();
+  stats_ = std::make_shared<LazyStats>();
 }
+
+struct Environment::LazyStats {
+  std::once_flag once;
+  Stats value;
+};
 
 std::array<double, 2> Environment::uvOf(const Direction& d) {
   const double n = norm(d);
@@ -267,10 +274,11 @@ std::array<float, 3> bilinearAt(const Image& rgb, double u, double v, bool wrapU
   const double x0f = std::floor(fx), y0f = std::floor(fy);
   const double sx = fx - x0f, sy = fy - y0f;
   int x0, x1;
-  if (wrapU) {
-    x0 = int(x0f) % W;
+  if (wrapU) {  // u in [0, 1): x0 in [-1, W - 1]; no integer division in the hot loop
+    x0 = int(x0f);
     if (x0 < 0) x0 += W;
-    x1 = (x0 + 1) % W;
+    if (x0 >= W) x0 -= W;
+    x1 = x0 + 1 == W ? 0 : x0 + 1;
   } else {
     x0 = std::clamp(int(x0f), 0, W - 1);
     x1 = std::clamp(int(x0f) + 1, 0, W - 1);
@@ -331,41 +339,45 @@ Image prefilterEnvironment(const Image& map, double pixelAngle, int samples) {
   return img;
 }
 
-void Environment::analyse() {
-  const int W = rgb_.width(), H = rgb_.height();
-  double wsum = 0;
-  std::array<double, 3> mean{0, 0, 0};
-  std::vector<double> lum;
-  lum.reserve(std::size_t(W) * (H / 2 + 1));
-  double peak = -1;
-  for (int i = 0; i < H; ++i) {
-    const double v = 1.0 - (i + 0.5) / H, theta = (v - 0.5) * kPi;
-    if (theta <= 0) continue;  // upper hemisphere only
-    const double w = std::cos(theta);
-    for (int j = 0; j < W; ++j) {
-      const float* px = rgb_.data() + (std::size_t(i) * W + j) * 3;
-      for (int c = 0; c < 3; ++c) mean[c] += w * px[c];
-      wsum += w;
-      const double l = luminance(px);
-      lum.push_back(l);
-      if (l > peak) {
-        peak = l;
-        brightest_ = directionAt((j + 0.5) / W, v);
+const Environment::Stats& Environment::stats() const {
+  std::call_once(stats_->once, [&] {
+    Stats& st = stats_->value;
+    const int W = rgb_.width(), H = rgb_.height();
+    double wsum = 0;
+    std::array<double, 3> mean{0, 0, 0};
+    std::vector<double> lum;
+    lum.reserve(std::size_t(W) * (H / 2 + 1));
+    double peak = -1;
+    for (int i = 0; i < H; ++i) {
+      const double v = 1.0 - (i + 0.5) / H, theta = (v - 0.5) * kPi;
+      if (theta <= 0) continue;  // upper hemisphere only
+      const double w = std::cos(theta);
+      for (int j = 0; j < W; ++j) {
+        const float* px = rgb_.data() + (std::size_t(i) * W + j) * 3;
+        for (int c = 0; c < 3; ++c) mean[c] += w * px[c];
+        wsum += w;
+        const double l = luminance(px);
+        lum.push_back(l);
+        if (l > peak) {
+          peak = l;
+          st.brightest = directionAt((j + 0.5) / W, v);
+        }
       }
     }
-  }
-  for (int c = 0; c < 3; ++c) hemisphereMean_[c] = wsum > 0 ? mean[c] / wsum : 0.0;
-  if (lum.empty()) return;
-  auto mid = lum.begin() + std::ptrdiff_t(lum.size() / 2);
-  std::nth_element(lum.begin(), mid, lum.end());
-  medianLuminance_ = *mid;
-  peakToMedian_ = medianLuminance_ > 0 ? peak / medianLuminance_ : (peak > 0 ? 1e30 : 0.0);
+    for (int c = 0; c < 3; ++c) st.hemisphereMean[c] = wsum > 0 ? mean[c] / wsum : 0.0;
+    if (lum.empty()) return;
+    auto mid = lum.begin() + std::ptrdiff_t(lum.size() / 2);
+    std::nth_element(lum.begin(), mid, lum.end());
+    st.medianLuminance = *mid;
+    st.peakToMedian = st.medianLuminance > 0 ? peak / st.medianLuminance : (peak > 0 ? 1e30 : 0.0);
+  });
+  return stats_->value;
 }
 
 Environment Environment::withoutSun(double clipFactor) const {
   require(clipFactor > 0 && std::isfinite(clipFactor), "withoutSun: clip factor must be positive, got ", clipFactor);
   Image out = rgb_;
-  const double limit = clipFactor * medianLuminance_;
+  const double limit = clipFactor * stats().medianLuminance;
   if (limit <= 0) return Environment(std::move(out));
   float* p = out.data();
   for (std::size_t k = 0; k < std::size_t(out.width()) * out.height(); ++k, p += 3) {
@@ -423,9 +435,10 @@ namespace {
 
 // Renders one light plane: `radiance(d)` gives the environment's radiance in world direction d.
 // Rows [i0, i1) only when given (sampleLightPlane renders rows in parallel).
+// `unit`: whether radiance() needs unit directions (sampleLightPlane's lookups do not).
 template <class Radiance>
 void renderPlane(const ViewFrame& f, Size2 light, int s, std::array<double, 2> offset, const Radiance& radiance,
-                 float* out, int i0 = 0, int i1 = -1) {
+                 float* out, int i0 = 0, int i1 = -1, bool unit = true) {
   const double inv = 1.0 / (double(s) * s);
   for (int i = i0; i < (i1 < 0 ? light.height : i1); ++i)
     for (int j = 0; j < light.width; ++j) {
@@ -433,7 +446,7 @@ void renderPlane(const ViewFrame& f, Size2 light, int s, std::array<double, 2> o
       for (int b = 0; b < s; ++b)
         for (int a = 0; a < s; ++a) {
           const double x = j + (a + 0.5) / s - offset[0], y = i + (b + 0.5) / s - offset[1];
-          const std::array<float, 3> v = radiance(frameDirection(f, light, x, y));
+          const std::array<float, 3> v = radiance(frameDirection(f, light, x, y, unit));
           for (int c = 0; c < 3; ++c) acc[c] += v[c];
         }
       float* px = out + (std::size_t(i) * light.width + j) * 3;
@@ -457,20 +470,33 @@ Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 lig
   for (double v : options.lookup) require(std::isfinite(v), "sample_light_plane: the lookup transform must be finite");
   for (double v : options.lookupOffset)
     require(std::isfinite(v), "sample_light_plane: the lookup translation must be finite");
-  const auto& M = options.lookup;
+  // The per-sample work is the cost of a light plane (the Blender node samples one every frame):
+  // WindowView::rotation is folded into the lookup matrix once, and the equirectangular lookup
+  // uses two atan2 on the unnormalised vector (no normalisation, no asin, no trigonometry per sample for the rotation).
+  const double cr = std::cos(-view.rotation * kDeg), sr = std::sin(-view.rotation * kDeg);
+  const auto& L = options.lookup;
+  const std::array<double, 9> M{L[0] * cr + L[1] * sr, -L[0] * sr + L[1] * cr, L[2],
+                                L[3] * cr + L[4] * sr, -L[3] * sr + L[4] * cr, L[5],
+                                L[6] * cr + L[7] * sr, -L[6] * sr + L[7] * cr, L[8]};
   const auto& t = options.lookupOffset;
-  const bool identity = M == std::array<double, 9>{1, 0, 0, 0, 1, 0, 0, 0, 1} && t == std::array<double, 3>{0, 0, 0};
-  const auto radiance = [&](const Direction& world) {
-    const Direction d = rotateZ(world, -view.rotation);
-    if (identity) return env.sample(d, options.projection);
+  const Image& map = env.image();
+  const bool equirect = options.projection == EnvironmentProjection::Equirectangular;
+  const auto radiance = [&](const Direction& d) {
     const Direction v{M[0] * d[0] + M[1] * d[1] + M[2] * d[2] + t[0], M[3] * d[0] + M[4] * d[1] + M[5] * d[2] + t[1],
                       M[6] * d[0] + M[7] * d[1] + M[8] * d[2] + t[2]};
-    if (!(norm(v) > 0)) return std::array<float, 3>{0, 0, 0};  // a lookup of the zero vector: black
-    return env.sample(v, options.projection);
+    if (!(v[0] != 0 || v[1] != 0 || v[2] != 0)) return std::array<float, 3>{0, 0, 0};  // the zero vector: black
+    if (!equirect) return env.sample(v, options.projection);
+    // Single-precision atan2 (1 ulp: 1e-7 of a turn, far below a map pixel) is half the cost.
+    const float az = std::atan2(float(v[1]), float(v[0]));
+    const float el = std::atan2(float(v[2]), float(std::sqrt(v[0] * v[0] + v[1] * v[1])));
+    double u = 0.5 - double(az) * (0.5 / kPi);
+    if (u >= 1.0) u -= 1.0;
+    if (u < 0) u += 1.0;
+    return bilinearAt(map, u, 0.5 + double(el) / kPi, true);
   };
   Image out(light.height, light.width, 3);
   parallelFor(0, light.height, options.threads, [&](std::int64_t i, int) {
-    renderPlane(f, light, options.samples, options.offset, radiance, out.data(), int(i), int(i) + 1);
+    renderPlane(f, light, options.samples, options.offset, radiance, out.data(), int(i), int(i) + 1, false);
   });
   return out;
 }

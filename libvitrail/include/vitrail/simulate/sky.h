@@ -104,23 +104,29 @@ class Environment {
   static Direction directionAt(double u, double v);
 
   /// Mean radiance over the upper hemisphere (solid-angle weighted), per channel.
-  std::array<double, 3> hemisphereMean() const { return hemisphereMean_; }
+  std::array<double, 3> hemisphereMean() const { return stats().hemisphereMean; }
   /// The brightest direction, and whether it is a sun: its luminance exceeds
   /// `sunThreshold` (100) × the median upper-hemisphere luminance.
-  Direction brightest() const { return brightest_; }
-  double peakToMedian() const { return peakToMedian_; }
-  bool hasSun(double sunThreshold = 100.0) const { return peakToMedian_ > sunThreshold; }
+  Direction brightest() const { return stats().brightest; }
+  double peakToMedian() const { return stats().peakToMedian; }
+  bool hasSun(double sunThreshold = 100.0) const { return stats().peakToMedian > sunThreshold; }
   /// A copy with the sun taken out: pixels brighter than `clipFactor` × the median sky
   /// luminance are scaled down to it (colour kept), so an analytic sun can replace it.
   Environment withoutSun(double clipFactor = 20.0) const;
 
  private:
-  void analyse();
+  // The statistics are computed on first use (once, thread-safely) and shared by copies: an
+  // environment made only to be sampled, as the Blender node does every frame, never pays for them.
+  struct Stats {
+    std::array<double, 3> hemisphereMean{0, 0, 0};
+    Direction brightest{0, 0, 1};
+    double peakToMedian = 0;
+    double medianLuminance = 0;
+  };
+  struct LazyStats;
+  const Stats& stats() const;
   Image rgb_;
-  std::array<double, 3> hemisphereMean_{0, 0, 0};
-  Direction brightest_{0, 0, 1};
-  double peakToMedian_ = 0;
-  double medianLuminance_ = 0;
+  std::shared_ptr<LazyStats> stats_;
 };
 
 /// Reads an equirectangular OpenEXR file (its R, G, B channels; a missing G or B repeats R).
