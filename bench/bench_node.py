@@ -114,9 +114,11 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         relit = loaded.relight(light, 0, "float16")
         relight_ms.append(_ms(t0))
-        rgba = np.concatenate([relit, loaded.alphas[0][..., None]], axis=-1)
         t0 = time.perf_counter()
-        node_mod.write_image(vw, rgba)
+        rgba = np.empty(relit.shape[:2] + (4,), np.float32)  # as node.evaluate lays it out
+        rgba[::-1, :, :3] = relit
+        rgba[::-1, :, 3] = loaded.alphas[0]
+        node_mod.write_image(vw, rgba, bottom_up=True)
         upload_ms.append(_ms(t0))
         t0 = time.perf_counter()
         exact = loaded.pyramid.level(0).relight(light)
@@ -140,7 +142,7 @@ def main(argv=None) -> int:
           f"   {'MET' if update <= TARGET_MS else 'NOT MET'}")
     print(f"    sky sampling (library, {vw.sky_samples}^2 directions/px): {med(sky_ms):7.2f}")
     print(f"    relight (PreparedRelighter {prepared.path}/{prepared.precision}): {med(relight_ms):7.2f}")
-    print(f"    image upload (write_image):           {med(upload_ms):7.2f}")
+    print(f"    RGBA layout + image upload:           {med(upload_ms):7.2f}")
     print(f"  exact path (Ltm.relight float32 codes instead): {exact_update:7.2f}   relight alone {med(exact_ms):.2f}"
           f"   ratio exact/node {exact_update / update:.2f}x")
     print(f"  PSNR node vs exact: median {med(psnr):.1f} dB, min {min(psnr):.1f} dB")

@@ -25,14 +25,22 @@ import numpy as np
 
 
 class Lru:
-    """A small thread-safe least-recently-used map with hit/miss counters."""
+    """A small thread-safe least-recently-used map with hit/miss counters, bounded by a number of
+    entries and, when ``max_bytes`` is given, by the bytes of the arrays it holds (a 1-megapixel
+    window's relit RGBA frame is 16 MB: 64 of them would be a gigabyte)."""
 
-    def __init__(self, capacity: int):
+    def __init__(self, capacity: int, max_bytes: int = 0):
         self.capacity = int(capacity)
+        self.max_bytes = int(max_bytes)
         self._data: "OrderedDict[Hashable, Any]" = OrderedDict()
         self._lock = threading.Lock()
+        self._bytes = 0
         self.hits = 0
         self.misses = 0
+
+    @staticmethod
+    def _size(value: Any) -> int:
+        return int(value.nbytes) if isinstance(value, np.ndarray) else 0
 
     def get(self, key: Hashable, make: Callable[[], Any]) -> Any:
         with self._lock:
@@ -43,15 +51,20 @@ class Lru:
             self.misses += 1
         value = make()
         with self._lock:
+            if key in self._data:
+                self._bytes -= self._size(self._data[key])
             self._data[key] = value
+            self._bytes += self._size(value)
             self._data.move_to_end(key)
-            while len(self._data) > self.capacity:
-                self._data.popitem(last=False)
+            while len(self._data) > self.capacity or (self.max_bytes and self._bytes > self.max_bytes
+                                                      and len(self._data) > 1):
+                self._bytes -= self._size(self._data.popitem(last=False)[1])
         return value
 
     def clear(self) -> None:
         with self._lock:
             self._data.clear()
+            self._bytes = 0
             self.hits = self.misses = 0
 
     def __len__(self) -> int:
@@ -60,8 +73,8 @@ class Lru:
 
 ltms = Lru(8)
 panoramas = Lru(16)
-lights = Lru(256)
-relit = Lru(64)
+lights = Lru(256, max_bytes=256 << 20)
+relit = Lru(64, max_bytes=512 << 20)
 
 
 def clear() -> None:

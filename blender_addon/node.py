@@ -363,7 +363,8 @@ def sky_light(node, scene, depsgraph, light_size, matrix) -> Tuple[np.ndarray, s
 
 
 def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
-    """(RGBA (H, W, 4) row 0 at the top, its cache key, a status line) for a node; raises on error."""
+    """(RGBA (H, W, 4) in Blender's row order, bottom first; its cache key; a status line) for a
+    node; raises on error."""
     if not node.filepath:
         raise FileNotFoundError("no LTM file: choose one")
     path = bpy.path.abspath(node.filepath)
@@ -394,9 +395,14 @@ def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
     def _relight():
         # Level k: the coarsened LTM relit from the light plane pooled to its light size, through
         # the level's prepared relighter (kept across frames).
-        rgb = colour.relit_for_blender(loaded.relight(l_in, level, precision), ltm_cs, ws)
-        rgba = np.concatenate([rgb, loaded.alphas[level][..., None]], axis=-1)
-        return np.ascontiguousarray(rgba, dtype=np.float32)
+        relit = loaded.relight(l_in, level, precision)
+        rgb = relit if ltm_cs == ws and relit.shape[-1] == 3 else colour.relit_for_blender(relit, ltm_cs, ws)
+        # Written once, in Blender's row order (bottom first): the image upload then copies nothing.
+        rgba = np.empty(rgb.shape[:2] + (4,), np.float32)
+        rgba[::-1, :, :3] = rgb
+        rgba[::-1, :, 3] = loaded.alphas[level]
+        rgba.setflags(write=False)  # shared through the cache
+        return rgba
 
     rgba = cache.relit.get(key, _relight)
     _set_lod_state(node, choice)
@@ -417,8 +423,9 @@ def _set_lod_state(node, choice) -> None:
         node.lod_footprint = footprint
 
 
-def write_image(node, rgba: np.ndarray) -> None:
-    """Stores an RGBA array (row 0 at the top) in the node's image (Blender's rows start at the bottom)."""
+def write_image(node, rgba: np.ndarray, bottom_up: bool = False) -> None:
+    """Stores an RGBA array in the node's image: row 0 at the top, or with ``bottom_up`` already in
+    Blender's order (rows from the bottom, as ``evaluate`` makes them: no copy here)."""
     image = image_of(node)
     if image is None:
         node.node_tree = _new_inner_tree(node.uid or uuid.uuid4().hex[:12])
@@ -427,7 +434,8 @@ def write_image(node, rgba: np.ndarray) -> None:
     if tuple(image.size) != (w, h):
         image.scale(w, h)
     _set_image_space(image)
-    image.pixels.foreach_set(np.ascontiguousarray(rgba[::-1], dtype=np.float32).ravel())
+    rows = rgba if bottom_up else rgba[::-1]
+    image.pixels.foreach_set(np.ascontiguousarray(rows, dtype=np.float32).ravel())
     image.update()
 
 
@@ -467,7 +475,7 @@ def refresh(node, scene, depsgraph=None) -> bool:
     set_status(node, "WARNING" if "no object uses" in status else "OK", status)
     if _image_keys.get(node.uid) == key and image_of(node) is not None:
         return False
-    write_image(node, rgba)
+    write_image(node, rgba, bottom_up=True)
     _image_keys[node.uid] = key
     return True
 
