@@ -17,6 +17,7 @@
 #include <ImfStringAttribute.h>
 #include <ImfTestFile.h>
 #include <ImfTiledOutputFile.h>
+#include <ImfVersion.h>
 
 #include <algorithm>
 #include <atomic>
