@@ -20,6 +20,7 @@ APT_PACKAGES=(
   libopenimageio-dev openimageio-tools              # image stacks (oiiotool, iinfo)
   libopencolorio-dev opencolorio-tools              # colour pipeline (ociocheck)
   libcli11-dev nlohmann-json3-dev libtomlplusplus-dev # command line and capture manifests
+  dpkg-dev                                          # apt-get source: the Blender extension's static deps
 )
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
