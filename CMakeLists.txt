@@ -20,6 +20,11 @@ option(VITRAIL_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
 option(VITRAIL_WITH_OPENMP "Parallel loops and Eigen's GEMM through OpenMP (OFF: std::thread)" ON)
 option(VITRAIL_WITH_OIIO "Image files through OpenImageIO (OFF: OpenEXR files only)" ON)
 set(VITRAIL_ARCH "x86-64-v3" CACHE STRING "Target ISA passed to -march (x86-64-v3 = AVX2+FMA; 'native'; empty for the compiler default)")
+# Portable wheels (pip install ., the Blender extension) carry the module twice: built for
+# VITRAIL_ARCH (the baseline, x86-64-v2) and, as _vitrail_v3, for VITRAIL_V3_ARCH; the package
+# imports the second where the CPU has AVX2/FMA/F16C (python/vitrail/_native.py).
+option(VITRAIL_MODULE_V3 "Also build the library and module for VITRAIL_V3_ARCH (_vitrail_v3)" OFF)
+set(VITRAIL_V3_ARCH "x86-64-v3" CACHE STRING "-march of the _vitrail_v3 module (zig spells it x86_64_v3)")
 
 # Portable builds (zig for glibc 2.28): header-only packages that live in the host's /usr/include
 # (pybind11, toml++, nlohmann-json) must not put it before zig's own libc headers. CMake drops
@@ -38,10 +43,13 @@ endif()
 add_library(vitrail_options INTERFACE)
 target_compile_options(vitrail_options INTERFACE -Wall -Wextra -Wno-unused-parameter)
 include(CheckCXXCompilerFlag)
+# -march is the library's own PUBLIC option (libvitrail/CMakeLists.txt), not vitrail_options',
+# so that the _vitrail_v3 variant can carry another.
+set(VITRAIL_ARCH_FLAG "")
 if(VITRAIL_ARCH)
   check_cxx_compiler_flag("-march=${VITRAIL_ARCH}" VITRAIL_HAS_ARCH)
   if(VITRAIL_HAS_ARCH)
-    target_compile_options(vitrail_options INTERFACE "-march=${VITRAIL_ARCH}")
+    set(VITRAIL_ARCH_FLAG "-march=${VITRAIL_ARCH}")
   endif()
 endif()
 if(NOT VITRAIL_WITH_OPENMP)

@@ -14,8 +14,11 @@ add_library(vitrail::vitrail ALIAS vitrail)
 target_include_directories(vitrail PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
-# vitrail_options (warnings, -march, sanitizers) travel to everything linking the library.
+# vitrail_options (warnings, sanitizers) and -march travel to everything linking the library.
 target_link_libraries(vitrail PUBLIC Eigen3::Eigen vitrail_options)
+if(VITRAIL_ARCH_FLAG)
+  target_compile_options(vitrail PUBLIC ${VITRAIL_ARCH_FLAG})
+endif()
 if(VITRAIL_WITH_OPENMP)
   target_link_libraries(vitrail PUBLIC OpenMP::OpenMP_CXX)
 endif()
@@ -75,4 +78,22 @@ if(VITRAIL_TOML_HEADER_ONLY)
   target_compile_definitions(vitrail PRIVATE TOML_HEADER_ONLY=1)
 else()
   target_link_libraries(vitrail PRIVATE tomlplusplus::tomlplusplus)
+endif()
+
+# The same library for VITRAIL_V3_ARCH (see VITRAIL_MODULE_V3): every property of `vitrail`
+# copied, its -march replaced.
+if(VITRAIL_MODULE_V3)
+  add_library(vitrail_v3 STATIC ${VITRAIL_SOURCES} ${VITRAIL_HEADERS})
+  foreach(_p LINK_LIBRARIES INCLUDE_DIRECTORIES COMPILE_DEFINITIONS COMPILE_OPTIONS INTERFACE_LINK_LIBRARIES
+             INTERFACE_INCLUDE_DIRECTORIES INTERFACE_SYSTEM_INCLUDE_DIRECTORIES INTERFACE_COMPILE_DEFINITIONS
+             INTERFACE_COMPILE_OPTIONS)
+    get_target_property(_v vitrail ${_p})
+    if(_v)
+      if(VITRAIL_ARCH_FLAG)
+        list(REMOVE_ITEM _v ${VITRAIL_ARCH_FLAG})
+      endif()
+      set_target_properties(vitrail_v3 PROPERTIES ${_p} "${_v}")
+    endif()
+  endforeach()
+  target_compile_options(vitrail_v3 PUBLIC "-march=${VITRAIL_V3_ARCH}")
 endif()

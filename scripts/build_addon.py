@@ -1,19 +1,24 @@
 #!/usr/bin/env python3
-"""Packages the Blender extension: blender_addon/ plus a wheel of the vitrail module → one .zip.
+"""Packages the Blender extension: blender_addon/ plus a portable wheel of the vitrail module → one .zip.
 
-    .venv/bin/python scripts/build_addon.py                      # wheel from the build tree (seconds)
-    .venv/bin/python scripts/build_addon.py --build-dir build-x  # another build tree
-    .venv/bin/python scripts/build_addon.py --pip                # wheel by `pip wheel` (scikit-build-core; minutes)
+    .venv/bin/python scripts/build_addon.py              # portable manylinux_2_28 wheel (minutes; cached)
+    .venv/bin/python scripts/build_addon.py --dev        # the developer build tree's module (this machine only)
+    .venv/bin/python scripts/build_addon.py --wheel W    # bundle an existing wheel
 
 Install the result in Blender with Edit ▸ Preferences ▸ Get Extensions ▸ Install from Disk, or
 ``blender --command extension install-file -r user_default dist/vitrail-blender-<version>.zip``.
 
-The default wheel is assembled from an already-built tree: the package ``<build>/python/vitrail``
-(the compiled ``_vitrail`` extension and the pure-Python files, linked from ``python/vitrail``) with the standard wheel metadata (PEP 427:
-WHEEL, METADATA, RECORD with sha256 digests). It links against the system's OpenEXR, OCIO and
-OIIO libraries like the build tree does, so it suits machines that have them (the Debian 12
-packages of scripts/bootstrap.sh); ``--pip`` builds the same package through pyproject.toml.
-The manifest's ``wheels`` entry is rewritten to the wheel actually bundled.
+The portable wheel is what a Blender user anywhere gets: the module is compiled with zig's clang
+for glibc 2.28 (``scripts/portable/zig-toolchain.cmake``) against static OpenEXR, Imath and
+OpenColorIO built from Debian's sources (``scripts/portable/build_deps.sh``, cached outside the
+repository), libc++ linked in, only ``PyInit_*`` exported, without OpenImageIO (images are OpenEXR
+only there) and without OpenMP (``std::thread``). Two builds of the module travel in it,
+``_vitrail`` for x86-64-v2 and ``_vitrail_v3`` for x86-64-v3, chosen at import by the CPU
+(``vitrail._native``). ``auditwheel repair`` then checks it against the manylinux_2_28 policy and
+tags it so; nothing has to be grafted. ``--dev`` bundles the developer build tree instead
+(``build/python/vitrail``), which links Debian's OpenEXR, OCIO and OIIO and so loads only on a
+machine that has them (quick, for local iterations). The manifest's ``wheels`` entry is rewritten
+to the wheel actually bundled.
 """
 from __future__ import annotations
 
@@ -56,8 +61,10 @@ def _record_line(arcname: str, data: bytes) -> str:
     return f"{arcname},sha256={digest},{len(data)}"
 
 
-def wheel_from_build(build_dir: str, out_dir: str) -> str:
-    """Assembles a wheel of the vitrail package found in ``build_dir``/python/vitrail; returns its path."""
+def wheel_from_build(build_dir: str, out_dir: str, extra_modules: tuple = ()) -> str:
+    """Assembles a wheel of the vitrail package found in ``build_dir``/python/vitrail (plus the
+    compiled ``extra_modules``, other builds of the module, and the OCIO config the library looks
+    for beside its binary); returns its path."""
     pkg = os.path.join(build_dir, "python", "vitrail")
     if not os.path.isdir(pkg):
         raise SystemExit(f"{pkg}: no built vitrail package (build the project first, e.g. scripts/bootstrap.sh)")
@@ -77,6 +84,10 @@ def wheel_from_build(build_dir: str, out_dir: str) -> str:
                 continue
             full = os.path.join(dirpath, fn)
             files.append((os.path.join("vitrail", os.path.relpath(full, pkg)).replace(os.sep, "/"), full))
+    for so in extra_modules:
+        files.append((f"vitrail/{os.path.basename(so)}", so))
+    # ColorConfig::builtin() finds vitrail.ocio in ocio_configs/ beside the module's binary.
+    files.append(("vitrail/ocio_configs/vitrail.ocio", os.path.join(ROOT, "ocio_configs", "vitrail.ocio")))
     meta = {
         f"{dist_info}/WHEEL": (f"Wheel-Version: 1.0\nGenerator: vitrail build_addon.py\nRoot-Is-Purelib: false\n"
                                f"Tag: {tag}\n").encode(),
@@ -107,13 +118,75 @@ def wheel_from_build(build_dir: str, out_dir: str) -> str:
     return path
 
 
-def wheel_by_pip(out_dir: str) -> str:
-    before = set(os.listdir(out_dir)) if os.path.isdir(out_dir) else set()
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", out_dir, ROOT],
-                   check=True)
-    new = sorted(f for f in os.listdir(out_dir) if f.endswith(".whl") and f.startswith("vitrail-") and f not in before)
+PORTABLE_BUILD = os.path.join(ROOT, "build-portable", "module")
+#: zig's -march spellings of the two builds the wheel carries (vitrail/_native.py picks one).
+BASELINE_ARCH, V3_ARCH = "x86_64_v2", "x86_64_v3"
+PLATFORM = "manylinux_2_28_x86_64"
+
+
+def _run(cmd, **kw) -> subprocess.CompletedProcess:
+    print("+", " ".join(cmd), flush=True)
+    return subprocess.run(cmd, check=True, **kw)
+
+
+def portable_deps(python: str) -> str:
+    """The prefix of the static OpenEXR/Imath/OCIO built with zig (built once, then cached)."""
+    out = _run(["bash", os.path.join(ROOT, "scripts", "portable", "build_deps.sh"), "--python", python],
+               stdout=subprocess.PIPE, text=True).stdout.strip().splitlines()
+    if not out or not os.path.isdir(out[-1]):
+        raise SystemExit(f"build_deps.sh printed no prefix (got {out[-1:] or 'nothing'})")
+    return out[-1]
+
+
+def _host_package_dirs() -> list:
+    """-D<pkg>_DIR for header-only packages CMake finds under the host's multiarch folder, which it
+    does not search with zig (no CMAKE_LIBRARY_ARCHITECTURE): toml++ on Debian."""
+    found = []
+    for pkg in ("tomlplusplus",):
+        for base in ("/usr/lib/x86_64-linux-gnu/cmake", "/usr/lib/cmake", "/usr/share/cmake"):
+            d = os.path.join(base, pkg)
+            if os.path.isdir(d):
+                found.append(f"-D{pkg}_DIR={d}")
+                break
+    return found
+
+
+def portable_modules(deps: str, python: str, jobs: int) -> list:
+    """Builds both variants of the module with zig (incrementally); returns their .so paths."""
+    build = PORTABLE_BUILD
+    if not os.path.isfile(os.path.join(build, "build.ninja")):
+        _run(["cmake", "-S", ROOT, "-B", build, "-G", "Ninja", "-DCMAKE_BUILD_TYPE=Release",
+              f"-DCMAKE_TOOLCHAIN_FILE={os.path.join(ROOT, 'scripts', 'portable', 'zig-toolchain.cmake')}",
+              f"-DVITRAIL_ZIG_PYTHON={python}", f"-DCMAKE_PREFIX_PATH={deps}", f"-DPython_EXECUTABLE={python}",
+              "-DVITRAIL_WITH_OPENMP=OFF", "-DVITRAIL_WITH_OIIO=OFF", "-DVITRAIL_BUILD_TESTS=OFF",
+              "-DVITRAIL_TOML_HEADER_ONLY=ON", f"-DVITRAIL_ARCH={BASELINE_ARCH}", "-DVITRAIL_MODULE_V3=ON",
+              f"-DVITRAIL_V3_ARCH={V3_ARCH}", "-DVITRAIL_MODULE_EXPORTS_ONLY=ON",
+              # pybind11, toml++ and nlohmann-json come from the host's /usr/include: searched after
+              # zig's glibc 2.28 headers, never before them.
+              "-DVITRAIL_HOST_INCLUDE_AFTER=/usr/include", *_host_package_dirs()], stdout=subprocess.DEVNULL)
+    _run(["cmake", "--build", build, "--target", "_vitrail", "_vitrail_v3", "-j", str(jobs)])
+    pkg = os.path.join(build, "python", "vitrail")
+    sos = sorted(os.path.join(pkg, f) for f in os.listdir(pkg) if f.startswith("_vitrail") and f.endswith(".so"))
+    if len(sos) != 2:
+        raise SystemExit(f"{pkg}: expected the _vitrail and _vitrail_v3 modules, found {sos}")
+    return sos
+
+
+def portable_wheel(out_dir: str, jobs: int) -> str:
+    """The manylinux_2_28 wheel (both module builds), repaired and checked by auditwheel."""
+    python = sys.executable
+    deps = portable_deps(python)
+    baseline, v3 = portable_modules(deps, python, jobs)
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = wheel_from_build(PORTABLE_BUILD, tmp, (v3,))
+        os.makedirs(out_dir, exist_ok=True)
+        before = set(os.listdir(out_dir))
+        env = dict(os.environ, PATH=os.path.dirname(python) + os.pathsep + os.environ.get("PATH", ""))  # patchelf
+        _run([python, "-m", "auditwheel", "repair", "--plat", PLATFORM, "--only-plat", "-w", out_dir, raw], env=env)
+    made = [f for f in os.listdir(out_dir) if f.endswith(f"{PLATFORM}.whl") and f.startswith("vitrail-")]
+    new = sorted(set(made) - before) or sorted(made)
     if not new:
-        new = sorted(f for f in os.listdir(out_dir) if f.startswith("vitrail-") and f.endswith(".whl"))
+        raise SystemExit(f"auditwheel repair wrote no {PLATFORM} wheel into {out_dir}")
     return os.path.join(out_dir, new[-1])
 
 
@@ -145,20 +218,22 @@ def build_extension(wheel: str, out: str) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--dev", action="store_true",
+                   help="bundle the developer build tree's module (links this machine's libraries) instead")
     p.add_argument("--build-dir", default=os.environ.get("VITRAIL_BUILD_DIR", os.path.join(ROOT, "build")),
-                   help="built tree holding python/vitrail (default: build/ or $VITRAIL_BUILD_DIR)")
-    p.add_argument("--pip", action="store_true", help="build the wheel with pip wheel (pyproject.toml) instead")
+                   help="with --dev: the built tree holding python/vitrail (default: build/ or $VITRAIL_BUILD_DIR)")
     p.add_argument("--wheel", help="bundle this existing wheel")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 2, help="parallel compile jobs (portable build)")
     p.add_argument("--out", help="the extension zip (default: dist/vitrail-blender-<version>.zip)")
     args = p.parse_args(argv)
     out = args.out or os.path.join(ROOT, "dist", f"vitrail-blender-{project_version()}.zip")
     with tempfile.TemporaryDirectory() as tmp:
         if args.wheel:
             wheel = args.wheel
-        elif args.pip:
-            wheel = wheel_by_pip(os.path.join(ROOT, "dist"))
-        else:
+        elif args.dev:
             wheel = wheel_from_build(os.path.abspath(args.build_dir), tmp)
+        else:
+            wheel = portable_wheel(os.path.join(ROOT, "dist"), args.jobs)
         path = build_extension(wheel, out)
     print(f"wrote {path} (wheel {os.path.basename(wheel)})")
     return 0

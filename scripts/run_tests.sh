@@ -27,6 +27,17 @@ if [ "${VITRAIL_SKIP_ASAN:-0}" != 1 ]; then
     status=1
   fi
 fi
+# The Blender extension as users get it: the portable manylinux_2_28 zip (zig, static OpenEXR/OCIO;
+# its dependencies are cached in ~/.cache/vitrail after the first build). tests/blender/
+# test_extension.py installs this zip into bpy, checks its shared objects and renders with it.
+echo "== Blender extension, portable build (scripts/build_addon.py) =="
+ADDON_ZIP="$(pwd)/dist/vitrail-blender-test.zip"
+if .venv/bin/python scripts/build_addon.py --out "$ADDON_ZIP"; then
+  export VITRAIL_ADDON_ZIP="$ADDON_ZIP"
+else
+  status=1
+  export VITRAIL_ADDON_ZIP="$ADDON_ZIP.build-failed"  # the extension tests then fail at once, not rebuild
+fi
 echo "== Python tests (pytest) =="
 .venv/bin/python -m pytest tests/python -q -ra ${PYTEST_ARGS:-} || status=1
 exit $status
