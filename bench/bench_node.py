@@ -115,9 +115,7 @@ def main(argv=None) -> int:
         relit = loaded.relight(light, 0, "float16")
         relight_ms.append(_ms(t0))
         t0 = time.perf_counter()
-        rgba = np.empty(relit.shape[:2] + (4,), np.float32)  # as node.evaluate lays it out
-        rgba[::-1, :, :3] = relit
-        rgba[::-1, :, 3] = loaded.alphas[0]
+        rgba = vitrail.pack_rgba(relit, loaded.alphas[0], bottom_up=True)  # as node.evaluate lays it out
         node_mod.write_image(vw, rgba, bottom_up=True)
         upload_ms.append(_ms(t0))
         t0 = time.perf_counter()

@@ -109,6 +109,7 @@ class LoadedLtm:
             white = np.ones((h_l, w_l, 1), np.float32)
             self.alphas.append(np.ascontiguousarray(self.pyramid.relight(white, k).mean(axis=-1), dtype=np.float32))
         self._relighters = {}
+        self._outputs = {}
 
     def relighter(self, level: int, precision: str = "float16"):
         """The prepared relighter of ``level`` at ``precision`` (made on first use)."""
@@ -120,15 +121,28 @@ class LoadedLtm:
             self._relighters[(level, precision)] = r
         return r
 
-    def relight(self, light: np.ndarray, level: int, precision: str = "float16") -> np.ndarray:
+    def pixels(self, level: int) -> int:
+        w, h = self.pyramid.level(level).geometry.camera_size
+        return int(w) * int(h)
+
+    def relight(self, light: np.ndarray, level: int, precision: str = "float16", reuse: bool = False) -> np.ndarray:
         """Level ``level`` relit by ``light`` (at level 0's light size, or at the level's):
-        "float16" weights (relative error <= 2^-11 of T l, the fast default) or "float32" (exact)."""
+        "float16" weights (relative error <= 2^-11 of T l, the fast default) or "float32" (exact).
+        ``reuse``: into this level's one output buffer (overwritten by the next call)."""
         import vitrail
 
-        g = self.pyramid.level(level).geometry
+        ltm = self.pyramid.level(level)
+        g = ltm.geometry
         if level > 0 and tuple(light.shape[1::-1]) != tuple(g.light_size):
             light = vitrail.pool_light(light, level)
-        return self.relighter(level, precision).relight(light)
+        relighter = self.relighter(level, precision)
+        if not reuse:
+            return relighter.relight(light)
+        w, h = g.camera_size
+        out = self._outputs.get(level)
+        if out is None:
+            out = self._outputs[level] = np.empty((int(h), int(w), int(ltm.channels)), np.float32)
+        return relighter.relight(light, out)
 
     @property
     def nbytes(self) -> int:

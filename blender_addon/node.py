@@ -36,6 +36,18 @@ IMAGE_PREFIX = "Vitrail Window"
 
 #: Per-node state outside the blend file: uid → key of what the image holds now.
 _image_keys: dict = {}
+#: Levels larger than this many camera pixels are relit into reused buffers and not cached.
+LARGE_IMAGE_PIXELS = 512 * 512
+#: uid → the node's reused RGBA buffer (large windows).
+_rgba_buffers: dict = {}
+
+
+def _rgba_buffer(node, shape) -> np.ndarray:
+    want = (int(shape[0]), int(shape[1]), 4)
+    buf = _rgba_buffers.get(node.uid)
+    if buf is None or buf.shape != want:
+        buf = _rgba_buffers[node.uid] = np.empty(want, np.float32)
+    return buf
 
 
 def _on_edit(self, context):
@@ -134,6 +146,7 @@ class VitrailWindowNode(ShaderNodeCustomGroup):
     def free(self):
         # The inner tree and image are this node's own (copy() makes new ones): remove them with it.
         _image_keys.pop(self.uid, None)
+        _rgba_buffers.pop(self.uid, None)
         tree = self.node_tree
         if tree is None:
             return
@@ -363,8 +376,8 @@ def sky_light(node, scene, depsgraph, light_size, matrix) -> Tuple[np.ndarray, s
 
 
 def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
-    """(RGBA (H, W, 4) in Blender's row order, bottom first; its cache key; a status line) for a
-    node; raises on error."""
+    """(RGBA (H, W, 4) in Blender's row order, bottom first, or None when the node's image holds
+    this key already; its cache key; a status line) for a node; raises on error."""
     if not node.filepath:
         raise FileNotFoundError("no LTM file: choose one")
     path = bpy.path.abspath(node.filepath)
@@ -392,19 +405,29 @@ def evaluate(node, scene, depsgraph=None) -> Tuple[np.ndarray, tuple, str]:
     precision = node.precision.lower()
     key = (ltm_key, cache.array_key(l_in), level, precision, ws, ltm_cs)
 
+    large = loaded.pixels(level) > LARGE_IMAGE_PIXELS
+
     def _relight():
+        import vitrail
+
         # Level k: the coarsened LTM relit from the light plane pooled to its light size, through
-        # the level's prepared relighter (kept across frames).
-        relit = loaded.relight(l_in, level, precision)
+        # the level's prepared relighter (kept across frames); large windows into reused buffers.
+        relit = loaded.relight(l_in, level, precision, reuse=large)
         rgb = relit if ltm_cs == ws and relit.shape[-1] == 3 else colour.relit_for_blender(relit, ltm_cs, ws)
         # Written once, in Blender's row order (bottom first): the image upload then copies nothing.
-        rgba = np.empty(rgb.shape[:2] + (4,), np.float32)
-        rgba[::-1, :, :3] = rgb
-        rgba[::-1, :, 3] = loaded.alphas[level]
+        if large:
+            return vitrail.pack_rgba(rgb, loaded.alphas[level], bottom_up=True, out=_rgba_buffer(node, rgb.shape))
+        rgba = vitrail.pack_rgba(rgb, loaded.alphas[level], bottom_up=True)
         rgba.setflags(write=False)  # shared through the cache
         return rgba
 
-    rgba = cache.relit.get(key, _relight)
+    if _image_keys.get(node.uid) == key and image_of(node) is not None:
+        rgba = None  # the image holds this frame already
+    elif large:
+        # Not cached: 16 MB a frame at a megapixel; fresh pages each frame cost more than packing.
+        rgba = _relight()
+    else:
+        rgba = cache.relit.get(key, _relight)
     _set_lod_state(node, choice)
     w_c, h_c = g.camera_size
     status = (f"{w_c}x{h_c} from {g.light_size[0]}x{g.light_size[1]} light, {ltm.kind}, {ltm_cs}\nsky: {what}"
@@ -473,7 +496,7 @@ def refresh(node, scene, depsgraph=None) -> bool:
             traceback.print_exc()
         return False
     set_status(node, "WARNING" if "no object uses" in status else "OK", status)
-    if _image_keys.get(node.uid) == key and image_of(node) is not None:
+    if rgba is None or (_image_keys.get(node.uid) == key and image_of(node) is not None):
         return False
     write_image(node, rgba, bottom_up=True)
     _image_keys[node.uid] = key

@@ -33,6 +33,7 @@ from ._vitrail import (  # noqa: F401  (re-exported API)
     psnr,
     nnls,
     nnls_gram,
+    pack_rgba,
     relight,
     snr,
 )
@@ -188,7 +189,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
 
 __all__ = [
     "BandGeometry", "Cancelled", "Coupling", "Error", "FormatError", "IoError", "Ltm",
-    "VitrailWarning", "nnls", "nnls_gram", "psnr", "recover_banded", "relight", "snr", "__version__",
+    "VitrailWarning", "nnls", "nnls_gram", "pack_rgba", "psnr", "recover_banded", "relight", "snr", "__version__",
 ]
 __all__ += ["ColorConfig", "ColorProcessor", "convert_colorspace", "to_display", "recover_sparse"]
 __all__ += ["Dictionary", "lasso_homotopy", "learn_dictionary", "load_dictionary", "save_dictionary", "training_set"]

@@ -269,3 +269,21 @@ def test_metadata_is_a_typed_dict_copy(rng):
     ltm.set_metadata("patterns", 9)
     assert ltm.metadata["patterns"] == 9
     assert "7x5" in repr(ltm) and "channels=1" in repr(ltm)
+
+
+def test_pack_rgba_is_the_numpy_interleave_in_either_row_order():
+    rng = np.random.default_rng(7)
+    rgb = rng.random((67, 45, 3), dtype=np.float32)   # odd sizes: rows split over tasks unevenly
+    alpha = rng.random((67, 45), dtype=np.float32)
+    want = np.concatenate([rgb, alpha[..., None]], axis=-1)
+    np.testing.assert_array_equal(vitrail.pack_rgba(rgb, alpha), want)
+    np.testing.assert_array_equal(vitrail.pack_rgba(rgb, alpha, bottom_up=True), want[::-1])
+    with pytest.raises(ValueError, match=r"alpha must be \(67, 45\)"):
+        vitrail.pack_rgba(rgb, alpha[:, :44])
+    with pytest.raises(ValueError, match=r"rgb \(H, W, 3\)"):
+        vitrail.pack_rgba(np.ascontiguousarray(rgb[..., :2]), alpha)
+    out = np.full((67, 45, 4), np.nan, np.float32)
+    assert vitrail.pack_rgba(rgb, alpha, bottom_up=True, out=out) is out
+    np.testing.assert_array_equal(out, want[::-1])
+    with pytest.raises(ValueError, match="out must be"):
+        vitrail.pack_rgba(rgb, alpha, out=np.zeros((67, 45, 4), np.float64))

@@ -59,6 +59,7 @@ double smoothstep(double a, double b, double x) {
 struct ViewFrame {
   Direction n, r, u;
   double tanX = 0, tanY = 0;
+  double twoOverW = 0, twoOverH = 0;  // 2 / W_l, 2 / H_l: no division per sample
 };
 
 ViewFrame viewFrame(const WindowView& v, Size2 light) {
@@ -79,12 +80,15 @@ ViewFrame viewFrame(const WindowView& v, Size2 light) {
   f.r = cross(f.n, f.u);
   f.tanX = std::tan(0.5 * v.fov * kDeg);
   f.tanY = f.tanX * double(light.height) / double(light.width);
+  f.twoOverW = 2.0 / light.width;
+  f.twoOverH = 2.0 / light.height;
   return f;
 }
 
 Direction frameDirection(const ViewFrame& f, Size2 light, double x, double y, bool unit = true) {
-  const double tx = (2.0 * x / light.width - 1.0) * f.tanX;
-  const double ty = (1.0 - 2.0 * y / light.height) * f.tanY;
+  (void)light;
+  const double tx = (x * f.twoOverW - 1.0) * f.tanX;
+  const double ty = (1.0 - y * f.twoOverH) * f.tanY;
   const Direction d{f.n[0] + tx * f.r[0] + ty * f.u[0], f.n[1] + tx * f.r[1] + ty * f.u[1],
                     f.n[2] + tx * f.r[2] + ty * f.u[2]};
   return unit ? normalized(d) : d;
@@ -292,6 +296,24 @@ std::array<float, 3> bilinearAt(const Image& rgb, double u, double v, bool wrapU
   return out;
 }
 
+// atan2 to about 1e-7 rad (Cephes' atanf reduction and polynomial, evaluated in double): the
+// light plane's lookups are dominated by two atan2 each, and libm's costs several times more.
+inline double quickAtan2(double y, double x) {
+  const double ax = std::abs(x), ay = std::abs(y);
+  const double hi = std::max(ax, ay), lo = std::min(ax, ay);
+  if (!(hi > 0)) return 0.0;
+  // a = lo / hi in [0, 1]; above tan(pi/8), atan(a) = pi/4 + atan((lo - hi) / (lo + hi)): one
+  // division either way.
+  const bool upper = lo > 0.41421356237309503 * hi;
+  const double a = upper ? (lo - hi) / (lo + hi) : lo / hi, base = upper ? 0.25 * kPi : 0.0;
+  const double z = a * a;
+  double r = base + ((((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z -
+                      3.33329491539e-1) * z * a + a);
+  if (ay > ax) r = 0.5 * kPi - r;
+  if (x < 0) r = kPi - r;
+  return y < 0 ? -r : r;
+}
+
 }  // namespace
 
 std::array<float, 3> Environment::sample(const Direction& d) const {
@@ -472,7 +494,7 @@ Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 lig
     require(std::isfinite(v), "sample_light_plane: the lookup translation must be finite");
   // The per-sample work is the cost of a light plane (the Blender node samples one every frame):
   // WindowView::rotation is folded into the lookup matrix once, and the equirectangular lookup
-  // uses two atan2 on the unnormalised vector (no normalisation, no asin, no trigonometry per sample for the rotation).
+  // uses two atan2 (quickAtan2) on the unnormalised vector (no normalisation, no asin, no trigonometry per sample for the rotation).
   const double cr = std::cos(-view.rotation * kDeg), sr = std::sin(-view.rotation * kDeg);
   const auto& L = options.lookup;
   const std::array<double, 9> M{L[0] * cr + L[1] * sr, -L[0] * sr + L[1] * cr, L[2],
@@ -486,13 +508,10 @@ Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 lig
                       M[6] * d[0] + M[7] * d[1] + M[8] * d[2] + t[2]};
     if (!(v[0] != 0 || v[1] != 0 || v[2] != 0)) return std::array<float, 3>{0, 0, 0};  // the zero vector: black
     if (!equirect) return env.sample(v, options.projection);
-    // Single-precision atan2 (1 ulp: 1e-7 of a turn, far below a map pixel) is half the cost.
-    const float az = std::atan2(float(v[1]), float(v[0]));
-    const float el = std::atan2(float(v[2]), float(std::sqrt(v[0] * v[0] + v[1] * v[1])));
-    double u = 0.5 - double(az) * (0.5 / kPi);
+    double u = 0.5 - quickAtan2(v[1], v[0]) * (0.5 / kPi);
     if (u >= 1.0) u -= 1.0;
     if (u < 0) u += 1.0;
-    return bilinearAt(map, u, 0.5 + double(el) / kPi, true);
+    return bilinearAt(map, u, 0.5 + quickAtan2(v[2], std::sqrt(v[0] * v[0] + v[1] * v[1])) / kPi, true);
   };
   Image out(light.height, light.width, 3);
   parallelFor(0, light.height, options.threads, [&](std::int64_t i, int) {

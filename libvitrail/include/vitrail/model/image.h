@@ -130,4 +130,10 @@ class ImageStack {
   std::vector<float> pixels_;
 };
 
+/// Interleaves `rgb` `(H, W, 3)` and `alpha` (H × W floats) into `out` `(H, W, 4)` in one pass,
+/// with the rows reversed when `bottomUp` (the order of Blender's image buffers): the layout an
+/// RGBA texture wants, which numpy builds three times slower through strided copies.
+/// \throw InvalidArgument naming the shapes if they disagree.
+void packRgba(ConstImageView rgb, const float* alpha, ImageView out, bool bottomUp, int threads = 0);
+
 }  // namespace vitrail
