@@ -133,7 +133,8 @@ def main(argv=None) -> int:
     med = statistics.median
     update = med(node_ms) - med(bare_ms)
     exact_update = update - med(relight_ms) + med(exact_ms)
-    info = (f"bpy {bpy.app.version_string}, vitrail {vitrail.__version__} ({_native.variant()} build), "
+    info = (f"bpy {bpy.app.version_string}, vitrail {vitrail.__version__} (module {vitrail._vitrail.__name__}, "
+            f"{_native.variant()} of a portable wheel's two), "
             f"numpy {np.__version__}, {threads} threads, {platform.machine()}")
     print(f"\n{info}; {len(frames)} frames, median ms per frame:")
     print(f"  node update (frame_set with the node - without): {update:7.2f}   target <= {TARGET_MS:.0f}"
