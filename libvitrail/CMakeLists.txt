@@ -40,6 +40,10 @@ endif()
 target_link_libraries(vitrail PRIVATE OpenColorIO::OpenColorIO)
 target_compile_definitions(vitrail PRIVATE VITRAIL_OCIO_CONFIG_DIR="${PROJECT_SOURCE_DIR}/ocio_configs")
 
+# The light plane's sample loop (simulate/sky.cpp) vectorises only without errno from sqrt (nothing
+# reads it; every result stays the correctly rounded one).
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/simulate/sky.cpp PROPERTIES COMPILE_OPTIONS -fno-math-errno)
+
 configure_file(${CMAKE_CURRENT_SOURCE_DIR}/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/vitrail/version.h @ONLY)
 
 # Image files (io/image_io, io/image_stack): OpenImageIO, PRIVATE and out of the public headers

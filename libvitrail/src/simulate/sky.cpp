@@ -298,10 +298,10 @@ std::array<float, 3> bilinearAt(const Image& rgb, double u, double v, bool wrapU
 
 // atan2 to about 1e-7 rad (Cephes' atanf reduction and polynomial, evaluated in double): the
 // light plane's lookups are dominated by two atan2 each, and libm's costs several times more.
+// Branch-free (selects only), so that a loop over samples vectorises; atan2(0, 0) = 0.
 inline double quickAtan2(double y, double x) {
   const double ax = std::abs(x), ay = std::abs(y);
-  const double hi = std::max(ax, ay), lo = std::min(ax, ay);
-  if (!(hi > 0)) return 0.0;
+  const double lo = std::min(ax, ay), hi0 = std::max(ax, ay), hi = hi0 > 0 ? hi0 : 1.0;
   // a = lo / hi in [0, 1]; above tan(pi/8), atan(a) = pi/4 + atan((lo - hi) / (lo + hi)): one
   // division either way.
   const bool upper = lo > 0.41421356237309503 * hi;
@@ -309,8 +309,8 @@ inline double quickAtan2(double y, double x) {
   const double z = a * a;
   double r = base + ((((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z -
                       3.33329491539e-1) * z * a + a);
-  if (ay > ax) r = 0.5 * kPi - r;
-  if (x < 0) r = kPi - r;
+  r = ay > ax ? 0.5 * kPi - r : r;
+  r = x < 0 ? kPi - r : r;
   return y < 0 ? -r : r;
 }
 
@@ -494,7 +494,7 @@ Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 lig
     require(std::isfinite(v), "sample_light_plane: the lookup translation must be finite");
   // The per-sample work is the cost of a light plane (the Blender node samples one every frame):
   // WindowView::rotation is folded into the lookup matrix once, and the equirectangular lookup
-  // uses two atan2 (quickAtan2) on the unnormalised vector (no normalisation, no asin, no trigonometry per sample for the rotation).
+  // takes two quickAtan2 of the unnormalised vector (no normalisation, asin or trigonometry).
   const double cr = std::cos(-view.rotation * kDeg), sr = std::sin(-view.rotation * kDeg);
   const auto& L = options.lookup;
   const std::array<double, 9> M{L[0] * cr + L[1] * sr, -L[0] * sr + L[1] * cr, L[2],
@@ -503,19 +503,56 @@ Image sampleLightPlane(const Environment& env, const WindowView& view, Size2 lig
   const auto& t = options.lookupOffset;
   const Image& map = env.image();
   const bool equirect = options.projection == EnvironmentProjection::Equirectangular;
-  const auto radiance = [&](const Direction& d) {
+  const auto radiance = [&](const Direction& d) {  // mirror balls (equirectangular maps: below)
     const Direction v{M[0] * d[0] + M[1] * d[1] + M[2] * d[2] + t[0], M[3] * d[0] + M[4] * d[1] + M[5] * d[2] + t[1],
                       M[6] * d[0] + M[7] * d[1] + M[8] * d[2] + t[2]};
     if (!(v[0] != 0 || v[1] != 0 || v[2] != 0)) return std::array<float, 3>{0, 0, 0};  // the zero vector: black
-    if (!equirect) return env.sample(v, options.projection);
-    double u = 0.5 - quickAtan2(v[1], v[0]) * (0.5 / kPi);
-    if (u >= 1.0) u -= 1.0;
-    if (u < 0) u += 1.0;
-    return bilinearAt(map, u, 0.5 + quickAtan2(v[2], std::sqrt(v[0] * v[0] + v[1] * v[1])) / kPi, true);
+    return env.sample(v, options.projection);
   };
   Image out(light.height, light.width, 3);
+  if (!equirect) {
+    parallelFor(0, light.height, options.threads, [&](std::int64_t i, int) {
+      renderPlane(f, light, options.samples, options.offset, radiance, out.data(), int(i), int(i) + 1, false);
+    });
+    return out;
+  }
+  // Equirectangular maps: renderPlane's sums in the same order, but each sub-row of samples'
+  // map coordinates computed in one vectorised loop before the (scalar) bilinear fetches.
+  const int s = options.samples, n = light.width * s;
+  const double inv = 1.0 / (double(s) * s);
   parallelFor(0, light.height, options.threads, [&](std::int64_t i, int) {
-    renderPlane(f, light, options.samples, options.offset, radiance, out.data(), int(i), int(i) + 1, false);
+    const std::size_t count = static_cast<std::size_t>(n);
+    std::vector<double> U(count), V(count);
+    std::vector<unsigned char> zero(count);
+    std::vector<double> acc(std::size_t(light.width) * 3, 0.0);
+    for (int b = 0; b < s; ++b) {
+      const double y = double(i) + (b + 0.5) / s - options.offset[1];
+      const double ty = (1.0 - y * f.twoOverH) * f.tanY;
+#pragma omp simd
+      for (int m = 0; m < n; ++m) {  // sample a of pixel j at m = j s + a
+        const double x = (m + 0.5) / s - options.offset[0];
+        const double tx = (x * f.twoOverW - 1.0) * f.tanX;
+        const double d0 = f.n[0] + tx * f.r[0] + ty * f.u[0], d1 = f.n[1] + tx * f.r[1] + ty * f.u[1],
+                     d2 = f.n[2] + tx * f.r[2] + ty * f.u[2];
+        const double v0 = M[0] * d0 + M[1] * d1 + M[2] * d2 + t[0], v1 = M[3] * d0 + M[4] * d1 + M[5] * d2 + t[1],
+                     v2 = M[6] * d0 + M[7] * d1 + M[8] * d2 + t[2];
+        zero[std::size_t(m)] = v0 == 0 && v1 == 0 && v2 == 0;  // the zero vector looks up black
+        double u = 0.5 - quickAtan2(v1, v0) * (0.5 / kPi);
+        u = u >= 1.0 ? u - 1.0 : u;
+        U[std::size_t(m)] = u < 0 ? u + 1.0 : u;
+        V[std::size_t(m)] = 0.5 + quickAtan2(v2, std::sqrt(v0 * v0 + v1 * v1)) / kPi;
+      }
+      for (int m = 0; m < n; ++m) {
+        if (zero[std::size_t(m)]) continue;
+        const std::array<float, 3> c = bilinearAt(map, U[std::size_t(m)], V[std::size_t(m)], true);
+        double* a = acc.data() + std::size_t(m / s) * 3;
+        a[0] += c[0];
+        a[1] += c[1];
+        a[2] += c[2];
+      }
+    }
+    float* px = out.data() + std::size_t(i) * light.width * 3;
+    for (std::size_t k = 0; k < acc.size(); ++k) px[k] = float(acc[k] * inv);
   });
   return out;
 }
