@@ -32,7 +32,7 @@ ALLOWED = {"libc.so.6", "libm.so.6", "libpthread.so.0", "libdl.so.2", "librt.so.
 
 @pytest.fixture(scope="module")
 def extension_zip(tmp_path_factory):
-    given = os.environ.get("VITRAIL_ADDON_ZIP")
+    given = os.path.abspath(os.environ["VITRAIL_ADDON_ZIP"]) if os.environ.get("VITRAIL_ADDON_ZIP") else ""
     if given:
         assert os.path.isfile(given), f"VITRAIL_ADDON_ZIP={given}: no such file"
         return given
@@ -107,6 +107,19 @@ bpy.ops.preferences.addon_disable(module=mod)
 assert bpy.types.Node.bl_rna_get_subclass_py('ShaderNodeVitrailWindow') is None
 bpy.ops.preferences.addon_enable(module=mod)
 assert bpy.types.Node.bl_rna_get_subclass_py('ShaderNodeVitrailWindow') is not None
+# The extension's module reads and writes OpenEXR images itself (no OpenImageIO), and refuses
+# other formats naming the file.
+import numpy as np
+img = np.random.default_rng(0).random((5, 7, 3)).astype(np.float32)
+exr = os.path.join(os.getcwd(), 'image.exr')
+vitrail.write_image(exr, img)
+assert np.array_equal(vitrail.read_image(exr), img)
+png = os.path.join(os.getcwd(), 'image.png')
+try:
+    vitrail.write_image(png, img)
+    raise SystemExit('a PNG was written without OpenImageIO')
+except OSError as exc:
+    assert 'image.png' in str(exc) and 'OpenEXR' in str(exc), exc
 print('MODULE', vitrail._vitrail.__file__, vitrail._native.variant())
 print('INSTALLED', vitrail.__file__)
 """

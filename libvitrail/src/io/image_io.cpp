@@ -16,6 +16,7 @@
 #include <system_error>
 #include <unistd.h>
 
+#include "image_channels.h"
 #include "vitrail/color/color.h"
 #include "vitrail/model/error.h"
 
@@ -81,20 +82,6 @@ OIIO::TypeDesc pixelTypeOf(const std::string& path, const std::string& name, con
   if (n == "uint16") return OIIO::TypeDesc::UINT16;
   throw InvalidArgument("writeImage('" + path + "'): unknown pixel type '" + name +
                         "'; expected 'float', 'half', 'uint8', 'uint16' or '' (the format's choice)");
-}
-
-std::vector<std::string> channelNamesFor(int c) {
-  switch (c) {
-    case 1: return {"Y"};
-    case 2: return {"Y", "A"};
-    case 3: return {"R", "G", "B"};
-    case 4: return {"R", "G", "B", "A"};
-    default: {
-      std::vector<std::string> n;
-      for (int i = 0; i < c; ++i) n.push_back("c" + std::to_string(i));
-      return n;
-    }
-  }
 }
 
 template <class T>
@@ -207,7 +194,7 @@ void writeImage(const std::string& path, ConstImageView image, const ImageWriteO
   const std::string format = out->format_name();
   const OIIO::TypeDesc type = pixelTypeOf(path, options.pixelType, format);
   OIIO::ImageSpec spec(image.width, image.height, image.channels, type);
-  spec.channelnames = channelNamesFor(image.channels);
+  spec.channelnames = io_detail::channelNamesFor(image.channels);
   spec.alpha_channel = (image.channels == 2 || image.channels == 4) ? image.channels - 1 : -1;
   if (!options.compression.empty()) spec.attribute("compression", options.compression);
   if (!options.colorSpace.empty()) {

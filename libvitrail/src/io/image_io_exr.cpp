@@ -28,6 +28,7 @@
 #include <system_error>
 #include <unistd.h>
 
+#include "image_channels.h"
 #include "vitrail/color/color.h"
 #include "vitrail/model/error.h"
 
@@ -120,20 +121,6 @@ Imf::Compression compressionOf(const std::string& path, const std::string& name)
   if (n == "dwab") return Imf::DWAB_COMPRESSION;
   throw InvalidArgument("writeImage('" + path + "'): unknown OpenEXR compression '" + name +
                         "'; expected none, rle, zips, zip, piz, pxr24, b44, b44a, dwaa or dwab");
-}
-
-std::vector<std::string> channelNamesFor(int c) {
-  switch (c) {
-    case 1: return {"Y"};
-    case 2: return {"Y", "A"};
-    case 3: return {"R", "G", "B"};
-    case 4: return {"R", "G", "B", "A"};
-    default: {
-      std::vector<std::string> n;
-      for (int i = 0; i < c; ++i) n.push_back("c" + std::to_string(i));
-      return n;
-    }
-  }
 }
 
 }  // namespace
@@ -230,7 +217,7 @@ void writeImage(const std::string& path, ConstImageView image, const ImageWriteO
   const Imf::PixelType pt = type == "half" ? Imf::HALF : Imf::FLOAT;
   Imf::Header header(image.width, image.height);
   header.compression() = compressionOf(path, options.compression);
-  const std::vector<std::string> names = channelNamesFor(image.channels);
+  const std::vector<std::string> names = io_detail::channelNamesFor(image.channels);
   for (const auto& n : names) header.channels().insert(n, Imf::Channel(pt));
   if (!options.colorSpace.empty()) header.insert("vitrail:colorSpace", Imf::StringAttribute(options.colorSpace));
   if (options.tile > 0) header.setTileDescription(Imf::TileDescription(options.tile, options.tile));
