@@ -252,3 +252,13 @@ from ._vitrail import prune_codes, prune_codes_by_weight  # noqa: E402,F401  (co
 from .storage import format_storage_report, storage_report  # noqa: E402,F401  (file size against the band)
 
 __all__ += ["format_storage_report", "prune_codes", "prune_codes_by_weight", "storage_report"]
+
+from .calibration import (  # noqa: E402,F401  (camera-to-light calibration; OpenCV and scipy loaded on use)
+    Calibration,
+    calibrate,
+    calibrate_from_points,
+    calibration_frame_names,
+    calibration_patterns,
+)
+
+__all__ += ["Calibration", "calibrate", "calibrate_from_points", "calibration_frame_names", "calibration_patterns"]
