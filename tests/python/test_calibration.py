@@ -463,3 +463,19 @@ def test_folded_view_refused_with_where(capture):
     mirrored[:, :, 24:] = Y[:, :, 23::-1]  # the right half sees the left half mirrored
     with pytest.raises(ValueError, match=r"folds over .* at camera pixels x \d+-\d+, y \d+-\d+ \(\d+ pixels\)"):
         vitrail.calibrate(mirrored, L)
+
+
+def test_map_leaving_the_plane_refused_with_where():
+    L = vitrail.calibration_patterns(LIGHT)
+    Y, _, _ = simulate(L, np.random.default_rng(9), kappa=0.4)  # strong barrel: no homography fits
+    with pytest.raises(ValueError, match=r"homography map leaves the light plane .* at camera pixels x \d+-\d+, y \d+-\d+"):
+        vitrail.calibrate(Y, L, model="homography")
+    assert vitrail.calibrate(Y, L).model == "distortion"  # which the distortion model does
+
+
+def test_import_needs_neither_opencv_nor_scipy():
+    import sys
+
+    code = "import sys, vitrail; print('cv2' in sys.modules, 'scipy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
