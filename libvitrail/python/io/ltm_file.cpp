@@ -36,6 +36,8 @@ py::dict infoDict(const LtmFileInfo& info) {
     d["light_size"] = py::make_tuple(g.light().width, g.light().height);
     d["window"] = g.window();
     d["affine"] = g.hasAffine() ? py::cast(g.mapping().m) : py::none();
+    d["map"] = mapKindName(g.mapKind());
+    d["blind_pixels"] = g.blindPixels();
     d["channels"] = info.channels;
     d["coupling"] = info.coupling == Coupling::Coupled ? "coupled" : "per-channel";
     d["color_space"] = info.colorSpace;

@@ -114,6 +114,31 @@ Imf::Header partHeader(const char* name, const std::string& type, int width, int
   return h;
 }
 
+// The part holding a dense camera-to-light map: channels u, v (float) over the camera grid.
+constexpr const char* kMapPartName = "cameraToLight";
+
+Imf::Header mapPartHeader(const BandGeometry& g, const LtmFileOptions& o) {
+  Imf::Header h = partHeader(kMapPartName, Imf::TILEDIMAGE, g.camera().width, g.camera().height, 64, o);
+  h.channels().insert("u", Imf::Channel(Imf::FLOAT));
+  h.channels().insert("v", Imf::Channel(Imf::FLOAT));
+  return h;
+}
+
+Imf::FrameBuffer mapFrameBuffer(const float* uv, int width) {
+  Imf::FrameBuffer fb;
+  char* base = reinterpret_cast<char*>(const_cast<float*>(uv));
+  const std::size_t xs = 2 * sizeof(float), ys = xs * std::size_t(width);
+  fb.insert("u", Imf::Slice(Imf::FLOAT, base, xs, ys));
+  fb.insert("v", Imf::Slice(Imf::FLOAT, base + sizeof(float), xs, ys));
+  return fb;
+}
+
+void writeMapPart(Imf::MultiPartOutputFile& out, int part, const DenseMap& map) {
+  Imf::TiledOutputPart p(out, part);
+  p.setFrameBuffer(mapFrameBuffer(map.uv.data(), map.size.width));
+  p.writeTiles(0, p.numXTiles() - 1, 0, p.numYTiles() - 1);
+}
+
 void addGlobalAttributes(Imf::Header& h, const LtmStreamHeader& d, const LtmFileOptions& o, const char* op) {
   const BandGeometry& g = d.geometry;
   const bool coded = d.kind == LtmKind::Coded;
@@ -126,11 +151,23 @@ void addGlobalAttributes(Imf::Header& h, const LtmStreamHeader& d, const LtmFile
   h.insert("vitrail:lightWidth", Imf::IntAttribute(g.light().width));
   h.insert("vitrail:lightHeight", Imf::IntAttribute(g.light().height));
   h.insert("vitrail:window", Imf::IntAttribute(g.window()));
-  if (g.hasAffine()) {
-    // Imath's row-vector convention, so that V2d(x + 0.5, y + 0.5) * M is the light position.
-    const auto& m = g.mapping().m;
+  if (g.hasAffine() || g.mapKind() == MapKind::Homography) {
+    // Imath's row-vector convention, so that V3d(x + 0.5, y + 0.5, 1) * M is the homogeneous
+    // light position (the third column is (0, 0, 1) for an affine map).
+    const auto m = g.homography().m;
     h.insert("vitrail:cameraToLight",
-             Imf::M33dAttribute(Imath::M33d(m[0], m[3], 0, m[1], m[4], 0, m[2], m[5], 1)));
+             Imf::M33dAttribute(Imath::M33d(m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8])));
+  }
+  if (g.mapKind() == MapKind::Dense)
+    h.insert("vitrail:cameraToLight", Imf::StringAttribute(kMapPartName));
+  // Crops of homography and dense geometries keep integer offsets into the map's frame.
+  if (!(g.cameraOffset() == Offset2{})) {
+    h.insert("vitrail:cameraOffsetX", Imf::IntAttribute(g.cameraOffset().x));
+    h.insert("vitrail:cameraOffsetY", Imf::IntAttribute(g.cameraOffset().y));
+  }
+  if (!(g.lightOffset() == Offset2{})) {
+    h.insert("vitrail:lightOffsetX", Imf::IntAttribute(g.lightOffset().x));
+    h.insert("vitrail:lightOffsetY", Imf::IntAttribute(g.lightOffset().y));
   }
   h.insert("vitrail:coupling", Imf::StringAttribute(couplingName(d.coupling)));
   h.insert("vitrail:channels", Imf::IntAttribute(d.channels));
@@ -318,6 +355,12 @@ void writeLtmFile(const LtmStreamHeader& d, const StripAccess& strips, const std
     headers.push_back(std::move(dh));
   }
 
+  const bool dense = g.mapKind() == MapKind::Dense;
+  if (dense) {
+    Imf::Header mh = mapPartHeader(g, o);
+    mh.displayWindow() = headers[0].displayWindow();
+    headers.push_back(std::move(mh));
+  }
   for (Imf::Header& h : headers) signHeader(h);
 
   ExrOutputFile file(path, op);
@@ -339,6 +382,7 @@ void writeLtmFile(const LtmStreamHeader& d, const StripAccess& strips, const std
       } else {
         writeBand(out, d, guarded);
       }
+      if (dense) writeMapPart(out, int(headers.size()) - 1, *g.denseMap());
     }  // the destructor writes the offset tables (and swallows their errors: commit() checks)
     if (beforeCommit) {
       try {
@@ -490,13 +534,54 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
   const int lw = hr.integer("vitrail:lightWidth"), lh = hr.integer("vitrail:lightHeight");
   const int w = hr.integer("vitrail:window");
   // BandGeometry checks sizes; its InvalidArgument becomes a FormatError in guardedRead.
+  int mapParts = 0;  // 1 when a dense map travels in its own part (the last)
   if (const auto* m = h.findTypedAttribute<Imf::M33dAttribute>("vitrail:cameraToLight")) {
     const Imath::M33d& M = m->value();
-    if (M[0][2] != 0 || M[1][2] != 0 || M[2][2] != 1) hr.fail("vitrail:cameraToLight is not an affine map");
-    out.geometry = BandGeometry({cw, chh}, {lw, lh}, w, Affine2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1]}});
+    if (M[0][2] == 0 && M[1][2] == 0 && M[2][2] == 1)
+      out.geometry = BandGeometry({cw, chh}, {lw, lh}, w, Affine2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1]}});
+    else
+      out.geometry = BandGeometry({cw, chh}, {lw, lh}, w,
+                                  Homography2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1], M[0][2], M[1][2], M[2][2]}});
+  } else if (const auto* name = h.findTypedAttribute<Imf::StringAttribute>("vitrail:cameraToLight")) {
+    if (name->value() != kMapPartName)
+      hr.fail("vitrail:cameraToLight names part '" + name->value() + "' (expected '" + kMapPartName + "')");
+    const int mp = findPart(in, kMapPartName);
+    if (mp < 1 || mp != in.parts() - 1) hr.fail(std::string("the dense map part '") + kMapPartName + "' is missing or not last");
+    const Imf::Header& mh = in.header(mp);
+    HeaderReader mr(mh, op, path, kMapPartName);
+    const Imath::Box2i dw = mh.dataWindow();
+    if (dw.min.x != 0 || dw.min.y != 0 || dw.max.x != cw - 1 || dw.max.y != chh - 1)
+      mr.fail(detail::concat("data window is not the ", cw, "x", chh, " camera"));
+    for (const char* c : {"u", "v"}) {
+      const Imf::Channel* ch = mh.channels().findChannel(c);
+      if (!ch || ch->type != Imf::FLOAT || ch->xSampling != 1 || ch->ySampling != 1)
+        mr.fail(std::string("channel '") + c + "' is missing or not FLOAT");
+    }
+    if (mh.type() != Imf::TILEDIMAGE) mr.fail("is not a tiled image part");
+    checkDeclaredSize(std::uint64_t(cw) * chh * 8, file, op, "the dense map");
+    auto map = std::make_shared<DenseMap>();
+    map->size = {cw, chh};
+    map->uv.assign(std::size_t(cw) * chh * 2, 0.f);
+    Imf::TiledInputPart part(const_cast<Imf::MultiPartInputFile&>(in), mp);
+    part.setFrameBuffer(mapFrameBuffer(map->uv.data(), cw));
+    part.readTiles(0, part.numXTiles() - 1, 0, part.numYTiles() - 1);
+    out.geometry = BandGeometry({cw, chh}, {lw, lh}, w, std::shared_ptr<const DenseMap>(std::move(map)));
+    mapParts = 1;
   } else {
-    if (hr.has("vitrail:cameraToLight")) hr.fail("vitrail:cameraToLight is not an m33d");
+    if (hr.has("vitrail:cameraToLight")) hr.fail("vitrail:cameraToLight is neither an m33d nor a part name");
     out.geometry = BandGeometry({cw, chh}, {lw, lh}, w);
+  }
+  const bool hasCameraOffset = hr.has("vitrail:cameraOffsetX") || hr.has("vitrail:cameraOffsetY");
+  const bool hasLightOffset = hr.has("vitrail:lightOffsetX") || hr.has("vitrail:lightOffsetY");
+  if (hasCameraOffset || hasLightOffset) {
+    if (out.geometry->isAffine()) hr.fail("offsets are only stored with homography or dense maps");
+    if (hasCameraOffset && out.geometry->mapKind() == MapKind::Dense)
+      hr.fail("a dense map is stored sliced to the camera: it has no camera offset");
+    const int ox = hasCameraOffset ? hr.integer("vitrail:cameraOffsetX") : 0;
+    const int oy = hasCameraOffset ? hr.integer("vitrail:cameraOffsetY") : 0;
+    const int lx = hasLightOffset ? hr.integer("vitrail:lightOffsetX") : 0;
+    const int ly = hasLightOffset ? hr.integer("vitrail:lightOffsetY") : 0;
+    out.geometry = out.geometry->withOffsets({ox, oy}, {lx, ly});
   }
   out.channels = hr.integer("vitrail:channels");
   if (out.channels < 1 || out.channels > 64) hr.fail(detail::concat("invalid vitrail:channels ", out.channels));
@@ -548,7 +633,8 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
   }
 
   if (out.kind == "coded") {
-    if (in.parts() != 2) hr.fail(detail::concat("a coded LTM file has 2 parts, this one ", in.parts()));
+    if (in.parts() != 2 + mapParts)
+      hr.fail(detail::concat("a coded LTM file has ", 2 + mapParts, " parts, this one ", in.parts()));
     out.dictPart = findPart(in, "dictionary");
     if (out.dictPart != 1) hr.fail("the second part must be \"dictionary\"");
     out.atomCount = hr.integer("vitrail:atomCount");
@@ -568,8 +654,8 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
     if (dr.integer("vitrail:atomCount") != out.atomCount || dr.integer("vitrail:atomWindow") != out.atomWindow)
       dr.fail("atom count or window differ from the codes part");
     checkDeclaredSize(std::uint64_t(out.termCount) * 16, file, op, "vitrail:termCount");
-  } else if (in.parts() != 1) {
-    hr.fail(detail::concat("a banded LTM file has 1 part, this one ", in.parts()));
+  } else if (in.parts() != 1 + mapParts) {
+    hr.fail(detail::concat("a banded LTM file has ", 1 + mapParts, " part(s), this one ", in.parts()));
   }
   if (out.kind == "banded")
     checkDeclaredSize(std::uint64_t(out.geometry->cameraPixels()) * out.channels * S * out.geometry->nu() * 4, file,
@@ -890,6 +976,7 @@ BandGeometry cropGeometry(const BandGeometry& g, int x0, int y0, int width, int 
   if (width < 1 || height < 1 || x0 < 0 || y0 < 0 || x0 > cam.width - width || y0 > cam.height - height)
     throw OutOfRange(detail::concat("cropGeometry: region (x0=", x0, ", y0=", y0, ", width=", width, ", height=",
                                     height, ") is empty or leaves the ", cam.width, "x", cam.height, " camera"));
+  if (!g.isAffine()) return g.cropped(x0, y0, {width, height}, 0, 0, g.light());
   const Affine2 m = g.mapping();
   Affine2 a = m;
   // For each light axis, the offsets c for which floor(t(x, y) + c) is the original anchor at

@@ -85,7 +85,7 @@ Compactness compactness(const Ltm& inE, const Ltm& inT, const CompactnessOptions
   const Ltm& E = inE.kind() == LtmKind::Coded ? decE : inE;
   const Ltm& T = inT.kind() == LtmKind::Coded ? decT : inT;
   const BandGeometry &a = E.geometry(), &b = T.geometry();
-  require(a.camera() == b.camera() && a.light() == b.light() && a.mapping() == b.mapping(),
+  require(a.sameMap(b),
           "compactness: the estimate and the truth have different geometries: ", a.describe(), " vs ", b.describe());
   require(E.channels() == T.channels(), "compactness: channel counts differ (estimate ", E.channels(), ", truth ",
           T.channels(), ")");

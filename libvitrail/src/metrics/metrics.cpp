@@ -23,7 +23,7 @@ double snr(const Ltm& truthIn, const Ltm& estimateIn) {
 namespace {
 double snrBanded(const Ltm& truth, const Ltm& estimate) {
   const BandGeometry &a = truth.geometry(), &b = estimate.geometry();
-  require(a.camera() == b.camera() && a.light() == b.light() && a.mapping() == b.mapping(),
+  require(a.sameMap(b),
           "snr: the LTMs have different geometries: ", a.describe(), " vs ", b.describe());
   require(truth.channels() == estimate.channels(), "snr: channel counts differ (", truth.channels(), " vs ",
           estimate.channels(), ")");

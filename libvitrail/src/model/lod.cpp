@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <memory>
 
 #include "vitrail/relight/relight.h"
 
@@ -29,6 +31,54 @@ BandGeometry coarsenGeometry(const BandGeometry& g, int window) {
   const Size2 light{halfUp(g.light().width), halfUp(g.light().height)};
   const bool even = g.camera().width % 2 == 0 && g.camera().height % 2 == 0 && g.light().width % 2 == 0 &&
                     g.light().height % 2 == 0;
+  if (g.mapKind() == MapKind::Homography) {
+    // Coarse camera X is fine 2X, coarse light u' is fine u / 2: H' = diag(½, ½, 1) T_l H T_c
+    // diag(2, 2, 1), with the crop offsets folded in (the coarse level is a map of its own).
+    const auto h = g.homography().m;
+    const double ox = g.cameraOffset().x, oy = g.cameraOffset().y;
+    const double lx = g.lightOffset().x, ly = g.lightOffset().y;
+    std::array<double, 9> t{};  // T_l H T_c, T_c translating camera by (ox, oy), T_l light by (-lx, -ly)
+    for (int r = 0; r < 3; ++r) {
+      const double a = h[3 * r], b = h[3 * r + 1], c = h[3 * r] * ox + h[3 * r + 1] * oy + h[3 * r + 2];
+      t[3 * r] = a, t[3 * r + 1] = b, t[3 * r + 2] = c;
+    }
+    for (int k = 0; k < 3; ++k) {
+      t[k] -= lx * t[6 + k];
+      t[3 + k] -= ly * t[6 + k];
+    }
+    Homography2 hc;
+    for (int r = 0; r < 3; ++r) {
+      const double s = r < 2 ? 0.5 : 1.0;
+      hc.m[3 * r] = s * 2 * t[3 * r];
+      hc.m[3 * r + 1] = s * 2 * t[3 * r + 1];
+      hc.m[3 * r + 2] = s * t[3 * r + 2];
+    }
+    return BandGeometry(cam, light, window, hc);
+  }
+  if (g.mapKind() == MapKind::Dense) {
+    // The mean of each 2x2 block's positions that see light (the block's centre is the coarse
+    // pixel's), halved; a block that sees none stays NaN.
+    const DenseMap& fine = *g.denseMap();
+    auto coarse = std::make_shared<DenseMap>();
+    coarse->size = cam;
+    coarse->uv.assign(std::size_t(cam.area()) * 2, std::numeric_limits<float>::quiet_NaN());
+    for (int Y = 0; Y < cam.height; ++Y)
+      for (int X = 0; X < cam.width; ++X) {
+        const Block b = blockOf(g.camera(), X, Y);
+        double su = 0, sv = 0;
+        int n = 0;
+        for (int y = b.y0; y < b.y1; ++y)
+          for (int x = b.x0; x < b.x1; ++x) {
+            const float* p = fine.uv.data() + 2 * (std::size_t(y) * g.camera().width + x);
+            if (std::isnan(p[0])) continue;
+            su += p[0] - g.lightOffset().x, sv += p[1] - g.lightOffset().y, ++n;
+          }
+        if (n == 0) continue;
+        float* q = coarse->uv.data() + 2 * (std::size_t(Y) * cam.width + X);
+        q[0] = float(0.5 * su / n), q[1] = float(0.5 * sv / n);
+      }
+    return BandGeometry(cam, light, window, std::shared_ptr<const DenseMap>(std::move(coarse)));
+  }
   if (!g.hasAffine() && even) return BandGeometry(cam, light, window);
   // Fine camera x = 2 X (continuous), fine light u = 2 u': same linear part, offset halved.
   Affine2 a = g.mapping();

@@ -82,6 +82,7 @@ TileGeometry tileGeometry(const BandGeometry& g, const Region& t, int margin) {
     for (int x = 0; x < t.width; ++x) {
       const Anchor a = g.anchor(x + t.x, y + t.y);
       anchors[std::size_t(y) * t.width + x] = a;
+      if (!g.seesLight(x + t.x, y + t.y)) continue;  // its window reaches no light pixel
       minX = std::min<std::int64_t>(minX, a.x), maxX = std::max<std::int64_t>(maxX, a.x);
       minY = std::min<std::int64_t>(minY, a.y), maxY = std::max<std::int64_t>(maxY, a.y);
     }
@@ -94,6 +95,12 @@ TileGeometry tileGeometry(const BandGeometry& g, const Region& t, int margin) {
   out.camera = t;
   // No window reaches the plane: any one pixel serves (no window cell lands on it).
   out.light = x1 > x0 && y1 > y0 ? Region{int(x0), int(y0), int(x1 - x0), int(y1 - y0)} : Region{0, 0, 1, 1};
+  if (!g.isAffine()) {
+    // Homographies and dense maps crop exactly through integer offsets.
+    out.geometry = g.cropped(t.x, t.y, {t.width, t.height}, out.light.x, out.light.y,
+                             {out.light.width, out.light.height});
+    return out;
+  }
 
   // Per light axis, the offsets c for which floor(t(x, y) + c) is the wanted anchor at every
   // tile pixel form an interval [lo, hi); keep the translated offset when it is safely inside,

@@ -319,6 +319,7 @@ struct PreparedRelighter::Impl {
     std::vector<float> weights;  // C S ν, clipped
   };
   std::vector<OutsideRows> outside;
+  std::vector<std::size_t> blind;  // pixels that see no light plane: always 0
 
   std::shared_ptr<const Ltm> codes;     // Codes
   std::vector<float> band32;            // Band / Basis coefficients, float32
@@ -359,6 +360,7 @@ struct PreparedRelighter::Impl {
                     groupRowStart.size() * 8 + basisT.size() * 4 + atomsT.size() * 4 +
                     planeStart.size() * 4 + planeTerms.size() * sizeof(PlaneTerm) + anchorX.size() * 8;
     for (const auto& r : outside) b += r.weights.size() * 4;
+    b += blind.size() * sizeof(std::size_t);
     if (codes) b += codes->bandBytes();
     return b;
   }
@@ -762,6 +764,10 @@ PreparedRelighter::PreparedRelighter(const Ltm& ltm, const PreparedRelightOption
         continue;
       }
       m.anchorX[p] = m.anchorY[p] = kOutside;
+      if (!m.g.seesLight(x, y)) {  // every cell off the plane: the pixel is 0
+        m.blind.push_back(p);
+        continue;
+      }
       Impl::OutsideRows o2{x, y, a, std::vector<float>(std::size_t(m.C) * m.S * m.nu, 0.f)};
       for (int c = 0; c < m.C; ++c)
         for (int s = 0; s < m.S; ++s) {
@@ -962,6 +968,7 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
     });
   }
   if (!m.outside.empty()) m.relightOutside(m.padded, stride, Cl, out);
+  for (std::size_t p : m.blind) std::fill_n(out.data + p * C, C, 0.f);
 }
 
 }  // namespace vitrail

@@ -461,8 +461,10 @@ SimulatedGlass simulateGlass(const BandGeometry& g, int channels, const GlassMat
   out.labels = Image(H, W, 1);
   out.shifts = Image(H, W, 2);
   out.transmittance = Image(H, W, C);
-  const Affine2 map = g.mapping();
-  const double du = map.m[0], dv = map.m[3];  // light-position step per camera column
+  // Fields are sampled at light positions: along a row by constant steps for affine maps, pixel
+  // by pixel for homographies and dense maps.
+  const bool linearRows = g.isAffine();
+  const double du = linearRows ? g.mapping().m[0] : 0, dv = linearRows ? g.mapping().m[3] : 0;
 
   const int nthreads = resolveThreads(threads);
   struct Work {
@@ -487,10 +489,17 @@ SimulatedGlass simulateGlass(const BandGeometry& g, int channels, const GlassMat
       }
       if (f == FPaint)
         fields[f].row(0.5, y + 0.5, 1, 0, W, wk.f[f].data());
-      else
+      else if (linearRows)
         fields[f].row(p0[0], p0[1], du, dv, W, wk.f[f].data());
+      else
+        for (int x = 0; x < W; ++x) {
+          const auto uv = g.lightPosition(x, y);
+          wk.f[f][std::size_t(x)] = 0.0;
+          if (g.seesLight(x, y)) fields[f].row(uv[0], uv[1], 0, 0, 1, wk.f[f].data() + x);
+        }
     }
     for (int x = 0; x < W; ++x) {
+      if (!g.seesLight(x, y)) continue;  // its row stays exactly 0
       const auto uv = g.lightPosition(x, y);
       const Anchor a = g.anchor(x, y);
       int colour = 0;

@@ -14,9 +14,24 @@ namespace {
 std::string geometryText(const BandGeometry& g) {
   std::string s = detail::concat("camera ", g.camera().width, "x", g.camera().height, " light ", g.light().width, "x",
                                  g.light().height, " window ", g.window(), " map ");
-  if (!g.hasAffine()) return s + "default";
-  for (double v : g.mapping().m) s += exactText(v) + " ";
-  return s;
+  switch (g.mapKind()) {
+    case MapKind::Scaling: return s + "default";
+    case MapKind::Affine:
+      for (double v : g.mapping().m) s += exactText(v) + " ";
+      return s;
+    case MapKind::Homography:
+      s += "homography ";
+      for (double v : g.homography().m) s += exactText(v) + " ";
+      break;
+    case MapKind::Dense: {
+      // The map's bits (NaN included), hashed: the descriptor stays one line per job.
+      const auto& uv = g.denseMap()->uv;
+      s += "dense " + hex64(fnv1a(uv.data(), uv.size() * sizeof(float))) + " ";
+      break;
+    }
+  }
+  return detail::concat(s, "offsets ", g.cameraOffset().x, " ", g.cameraOffset().y, " ", g.lightOffset().x, " ",
+                        g.lightOffset().y);
 }
 
 /// Frame count, size, channels, each frame's description and a fingerprint of a small central
