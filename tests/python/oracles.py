@@ -23,11 +23,30 @@ def sizes(geometry):
     return tuple(geometry.camera_size), tuple(geometry.light_size), int(geometry.window), geometry.affine
 
 
+BLIND = -(2**28)  # the anchor of a pixel that sees no light plane (BandGeometry.kBlindAnchor)
+
+
 def light_positions(geometry):
-    """(u, v), each (H_c, W_c) float64: where each camera pixel centre lands on the light plane."""
+    """(u, v), each (H_c, W_c) float64: where each camera pixel centre lands on the light plane
+    (NaN where it sees none)."""
     (wc, hc), (wl, hl), _, affine = sizes(geometry)
     ys, xs = np.mgrid[0:hc, 0:wc]
     cx, cy = xs + 0.5, ys + 0.5
+    kind = getattr(geometry, "map_kind", "scaling" if affine is None else "affine")
+    lx, ly = getattr(geometry, "light_offset", (0, 0))
+    if kind == "dense":
+        m = np.asarray(geometry.camera_to_light, np.float64)
+        return m[..., 0] - lx, m[..., 1] - ly
+    if kind == "homography":
+        H = np.asarray(geometry.homography, np.float64)
+        ox, oy = geometry.camera_offset
+        X, Y = cx + ox, cy + oy
+        w = H[2, 0] * X + H[2, 1] * Y + H[2, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.where(w > 0, (H[0, 0] * X + H[0, 1] * Y + H[0, 2]) / w, np.nan)
+            v = np.where(w > 0, (H[1, 0] * X + H[1, 1] * Y + H[1, 2]) / w, np.nan)
+        # The library floors in the map's frame, then subtracts the integer offset (exact).
+        return u - lx, v - ly
     if affine is None:
         # (x + 1/2) W_l / W_c: the product is exact in float64 and the quotient is correctly
         # rounded, so its floor is the exact floor of the rational number.
@@ -37,9 +56,11 @@ def light_positions(geometry):
 
 
 def anchors(geometry):
-    """(a_x, a_y), each (H_c, W_c) int64: floor of the mapped centre."""
+    """(a_x, a_y), each (H_c, W_c) int64: floor of the mapped centre; BLIND where it sees no light."""
     u, v = light_positions(geometry)
-    return np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    blind = np.isnan(u)
+    u, v = np.where(blind, 0, u), np.where(blind, 0, v)
+    return np.where(blind, BLIND, np.floor(u)).astype(np.int64), np.where(blind, BLIND, np.floor(v)).astype(np.int64)
 
 
 def window_light_index(geometry):

@@ -174,8 +174,13 @@ zero.)doc")
             auto light = t[1].cast<std::pair<int, int>>();
             const int w = t[2].cast<int>();
             if (t.size() < 8) return make(cam, light, w, t[3], py::none(), py::none());
-            BandGeometry g = make(cam, light, w, t[3], t[4], t[5]);
             auto co = t[6].cast<std::pair<int, int>>(), lo = t[7].cast<std::pair<int, int>>();
+            if (!t[4].is_none()) {
+              // A homography exactly as pickled: its sign was fixed by the geometry it came from.
+              return BandGeometry({cam.first, cam.second}, {light.first, light.second}, w, toHomography(t[4]),
+                                  {co.first, co.second}, {lo.first, lo.second});
+            }
+            BandGeometry g = make(cam, light, w, t[3], t[4], t[5]);
             if (!g.isAffine()) g = g.withOffsets({co.first, co.second}, {lo.first, lo.second});
             return g;
           }));

@@ -539,9 +539,10 @@ LtmHeader parseHeader(const Imf::MultiPartInputFile& in, FileReader& file, const
     const Imath::M33d& M = m->value();
     if (M[0][2] == 0 && M[1][2] == 0 && M[2][2] == 1)
       out.geometry = BandGeometry({cw, chh}, {lw, lh}, w, Affine2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1]}});
-    else
+    else  // as stored (the sign fixed by the geometry saved, whose centre a crop's may not be)
       out.geometry = BandGeometry({cw, chh}, {lw, lh}, w,
-                                  Homography2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1], M[0][2], M[1][2], M[2][2]}});
+                                  Homography2{{M[0][0], M[1][0], M[2][0], M[0][1], M[1][1], M[2][1], M[0][2], M[1][2], M[2][2]}},
+                                  Offset2{}, Offset2{});
   } else if (const auto* name = h.findTypedAttribute<Imf::StringAttribute>("vitrail:cameraToLight")) {
     if (name->value() != kMapPartName)
       hr.fail("vitrail:cameraToLight names part '" + name->value() + "' (expected '" + kMapPartName + "')");

@@ -54,16 +54,31 @@ BandGeometry::BandGeometry(Size2 camera, Size2 light, int window, const Affine2&
     require(std::isfinite(v), "BandGeometry: affine map has a non-finite coefficient");
 }
 
-BandGeometry::BandGeometry(Size2 camera, Size2 light, int window, const Homography2& cameraToLight)
-    : camera_(camera), light_(light), window_(window), kind_(MapKind::Homography), homography_(cameraToLight) {
-  checkSizes(camera, light, window);
-  auto& h = homography_.m;
+namespace {
+void checkHomography(const Homography2& hm) {
+  const auto& h = hm.m;
   for (double v : h) require(std::isfinite(v), "BandGeometry: homography has a non-finite coefficient");
   const double det = h[0] * (h[4] * h[8] - h[5] * h[7]) - h[1] * (h[3] * h[8] - h[5] * h[6]) +
                      h[2] * (h[3] * h[7] - h[4] * h[6]);
   double scale = 0;
   for (double v : h) scale = std::max(scale, std::abs(v));
   require(scale > 0 && std::abs(det) > 1e-14 * scale * scale * scale, "BandGeometry: homography is singular");
+}
+}  // namespace
+
+BandGeometry::BandGeometry(Size2 camera, Size2 light, int window, const Homography2& cameraToLight,
+                           Offset2 cameraOffset, Offset2 lightOffset)
+    : camera_(camera), light_(light), window_(window), kind_(MapKind::Homography), homography_(cameraToLight),
+      cameraOffset_(cameraOffset), lightOffset_(lightOffset) {
+  checkSizes(camera, light, window);
+  checkHomography(homography_);
+}
+
+BandGeometry::BandGeometry(Size2 camera, Size2 light, int window, const Homography2& cameraToLight)
+    : camera_(camera), light_(light), window_(window), kind_(MapKind::Homography), homography_(cameraToLight) {
+  checkSizes(camera, light, window);
+  checkHomography(homography_);
+  auto& h = homography_.m;
   // Homogeneous: fix the sign so that w' > 0 at the camera's centre (the side the camera sees).
   const double wc = h[6] * camera.width * 0.5 + h[7] * camera.height * 0.5 + h[8];
   require(wc != 0, "BandGeometry: homography sends the camera's centre to infinity");

@@ -83,6 +83,11 @@ class BandGeometry {
   /// Same, with a homography. \throw InvalidArgument if a coefficient is not finite or the map
   /// is singular.
   BandGeometry(Size2 camera, Size2 light, int window, const Homography2& cameraToLight);
+  /// Restores a crop of a homography geometry: `cameraToLight` exactly as the parent keeps it
+  /// (its sign already fixed there, so not re-decided at the crop's centre, which may be blind)
+  /// and the crop's offsets. How LTM files and pickles bring back tiles and regions.
+  BandGeometry(Size2 camera, Size2 light, int window, const Homography2& cameraToLight, Offset2 cameraOffset,
+               Offset2 lightOffset);
   /// Same, with a dense map of `camera` size (shared, never copied by copies of the geometry).
   /// \throw InvalidArgument if its size differs from `camera`, a value is infinite, or an entry
   /// has one coordinate NaN and not the other.
