@@ -34,6 +34,7 @@ _PATTERN_TOLERANCE = 2.5e-3  # accepts patterns that went through 8-bit files
 _SAMPLE_PIXELS = 50_000  # pixels the global checks look at
 _FIT_PIXELS = 40_000  # pixels the least-squares fits use
 _BLOCK_ELEMENTS = 4_000_000  # float32 values per decoded row block (16 MB)
+_MAX_SATURATED = 0.25  # share of the pixels that see light a frame may have clipped
 
 
 # --------------------------------------------------------------------------------------------
@@ -526,11 +527,18 @@ def _checks(sample: np.ndarray, layout: _Layout, level, min_contrast: float):
     contrast = white - black
 
     if level is not None:
-        sat = [(names[q], float(np.any(sample[q] >= level, axis=1).mean())) for q in range(Q)]
-        sat = [x for x in sat if x[1] >= 0.01]
+        # A few clipped pixels (a specular glint, a bright pane) are left undecoded; a frame
+        # clipped over a large share of what the camera sees is refused, since the map would
+        # come from what remains.
+        seen = contrast > 0
+        sat = [(names[q], float(np.any(sample[q][seen] >= level, axis=1).mean()) if seen.any() else 0.0)
+               for q in range(Q)]
+        sat = [x for x in sat if x[1] >= _MAX_SATURATED]
         if sat:
-            raise ValueError(f"calibrate: frames saturated at {level:.6g}: {_list_frames(sat)}; "
-                             f"capture them with a shorter exposure")
+            raise ValueError(f"calibrate: frames saturated at {level:.6g} in at least {_MAX_SATURATED:.0%} of the "
+                             f"pixels that see light: {_list_frames(sat)}; capture them with a shorter exposure "
+                             f"(or pass saturation=float('inf') if {level:.6g} is the light's own level, "
+                             f"as in a noiseless render)")
 
     # Linearity: a Gray frame plus its inverse is white + black; so is the mean of the N phase frames.
     tests = []  # (label, residual, its coefficient on white + black, frames summed)
@@ -627,7 +635,8 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
     saturation : float, optional
         The camera's clipping level (values at or above it are saturated). None detects it: a
         plateau at the stack's maximum in >= 1 % of pixels. ``float('inf')`` disables it.
-        A frame with >= 1 % saturated pixels is refused; pixels saturated in fewer are not decoded.
+        A frame saturated in >= 25 % of the pixels that see light is refused; pixels saturated in
+        any frame otherwise are not decoded (flagged; ``details["saturated_share"]``).
     model : "auto", "homography", "distortion" or "measured"
         "auto" takes homography + distortion only where it lowers the (truncated, weighted) mean
         squared residual of the homography by >= 20 % and by >= (0.05 light pixel)^2, so
@@ -692,6 +701,7 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
     measured = np.full((Hc, Wc, 2), np.nan, np.float32)
     confidence = np.zeros((Hc, Wc), np.float32)
     lit = np.zeros((Hc, Wc), bool)
+    saturated = np.zeros((Hc, Wc), bool)
     for r0, r1 in _blocks(Hc, Wc * Q * C):
         blk = np.asarray(Y[:, r0:r1], np.float32).reshape(Q, -1, C)
         dec = _decode(blk, layout)
@@ -700,7 +710,9 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
         lit[r0:r1] = ok.reshape(r1 - r0, Wc)
         good = ok & dec["consistent"].all(axis=1)
         if level is not None:
-            good &= ~np.any(blk >= level, axis=(0, 2))
+            clipped = np.any(blk >= level, axis=(0, 2))
+            saturated[r0:r1] = (clipped & ok).reshape(r1 - r0, Wc)
+            good &= ~clipped
         conf = (np.clip(con / ref / 0.25, 0, 1) * dec["gray"].prod(axis=1) * dec["phase"].prod(axis=1))
         pos = np.where(good[:, None], dec["pos"], np.nan)
         measured[r0:r1] = pos.reshape(r1 - r0, Wc, 2)
@@ -708,6 +720,7 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
         report(0.2 + 0.6 * r1 / Hc)
 
     decoded = np.isfinite(measured[..., 0])
+    details_saturated = float(saturated.sum() / max(1, lit.sum()))
     if decoded.sum() < 16:
         raise ValueError(f"calibrate: only {decoded.sum()} camera pixels could be decoded")
     flips, known = _orientation_flips(measured)
@@ -717,7 +730,8 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
                          f"or the phase frames ('u.phase*', 'v.phase*') are out of order")
     sigma = _local_noise(measured)
     details = {"noise": sigma, "blur_u": blur[0], "blur_v": blur[1],
-               "decoded_lit_share": float(decoded.sum() / max(1, lit.sum()))}
+               "decoded_lit_share": float(decoded.sum() / max(1, lit.sum())),
+               "saturated_share": details_saturated}
 
     ys, xs = np.mgrid[0:Hc, 0:Wc]
     centres = np.stack([xs + 0.5, ys + 0.5], axis=-1)

@@ -306,22 +306,24 @@ def test_report_and_files(calibrated, tmp_path):
 
 
 def test_geometry_through_the_map(calibrated):
-    try:
-        g = calibrated.geometry()
-    except TypeError as e:  # BandGeometry(homography=...) is issue 16 item 1, being added
-        pytest.skip(f"this build's BandGeometry takes no homography yet: {e}")
+    g = calibrated.geometry()
+    assert g.map_kind == "homography" and g.window == calibrated.window
+    np.testing.assert_allclose(g.homography / g.homography[2, 2], calibrated.homography, rtol=1e-9)
+    pos = g.light_positions()
+    ok = ~calibrated.flagged
+    np.testing.assert_allclose(pos[ok], calibrated.map[ok], atol=1e-4)
     x, y = 20, 15
-    np.testing.assert_allclose(g.light_position(x, y), calibrated.map[y, x], atol=1e-4)
     assert tuple(g.anchor(x, y)) == tuple(int(v) for v in np.floor(calibrated.map[y, x]))
+    assert calibrated.geometry(window=5).window == 5
 
 
 def test_dense_geometry(calibrated):
-    try:
-        g = calibrated.geometry(dense=True)
-    except TypeError as e:
-        pytest.skip(f"this build's BandGeometry takes no camera_to_light yet: {e}")
-    x, y = 20, 15
-    np.testing.assert_allclose(g.light_position(x, y), calibrated.map[y, x], atol=1e-4)
+    g = calibrated.geometry(dense=True)
+    assert g.map_kind == "dense"
+    np.testing.assert_array_equal(g.camera_to_light, calibrated.map)
+    # Flagged pixels see no light plane: their rows of T stay zero.
+    np.testing.assert_array_equal(g.light_mask(), ~calibrated.flagged)
+    assert g.blind_pixels == int(calibrated.flagged.sum())
 
 
 # -- marked points -------------------------------------------------------------------------
@@ -407,13 +409,26 @@ def test_non_finite_input_named(capture):
 
 def test_saturated_frames_named(capture):
     L, Y, _, _ = capture
-    level = float(np.percentile(Y[0], 80))
-    with pytest.raises(ValueError, match=r"saturated at .*'white' \(\d+\.\d% of pixels\)"):
+    level = float(np.percentile(Y[0], 60))
+    with pytest.raises(ValueError, match=r"saturated at .*'white' \(\d+\.\d% of pixels\).*saturation=float\('inf'\)"):
         vitrail.calibrate(np.minimum(Y, level), L)  # detected: a plateau at the maximum
     with pytest.raises(ValueError, match=r"saturated at .*'white'"):
         vitrail.calibrate(Y, L, saturation=level)
     ok = vitrail.calibrate(Y, L, saturation=float(Y.max()) + 1)  # above every value: nothing saturated
-    assert ok.model == "homography"
+    assert ok.model == "homography" and ok.details["saturated_share"] == 0
+
+
+def test_a_few_clipped_pixels_are_flagged_not_refused(capture, calibrated):
+    L, Y, truth, _ = capture
+    level = float(np.percentile(Y[0], 97))  # a glint: the brightest 3 % of 'white' clip
+    clipped = np.minimum(Y, level)
+    cal = vitrail.calibrate(clipped, L, window=calibrated.window)
+    hit = np.any(clipped >= level, axis=(0, 3))
+    assert 0.01 <= cal.details["saturated_share"] <= 0.2  # noise lifts a few more over the level in other frames
+    assert np.all(np.isnan(cal.measured[hit]))  # not decoded...
+    ok = ~cal.flagged
+    err = np.linalg.norm(cal.map[ok] - truth[ok], axis=-1)
+    assert np.median(err) < 0.01 and np.percentile(err, 95) < 0.02  # ...and the fitted map is as good
 
 
 def test_too_dark_refused(capture, rng):
