@@ -57,6 +57,9 @@ class Manifest:
     pairs = property(lambda self: self._native.pairs)
     frames = property(lambda self: self._native.frames)
     skipped = property(lambda self: self._native.skipped)
+    calibration = property(lambda self: self._native.calibration,
+                           doc="The [calibration] table (frames, period, output, pending) or None.")
+    geometry_dict = property(lambda self: self._native.geometry_dict)
 
     def __len__(self) -> int:
         return self.frames
@@ -84,6 +87,11 @@ class Manifest:
     def illuminations(self) -> FileStackSource:
         """Illumination frames ``(P, H_l, W_l, C or 1)`` in the working space, read on demand."""
         return self.source("illuminations")
+
+    def calibration_frames(self) -> FileStackSource:
+        """The calibration frames ``(Q, H_c, W_c, C)`` in the working space, read on demand (the
+        order of ``vitrail.calibration_frame_names``); ValueError when the manifest names none."""
+        return self._native.calibration_source(self._config)
 
     def read_stacks(self, threads: int = 0, progress=None):
         """Both stacks in memory: ``(Y, L)`` as float32 ``(P, H, W, C)`` arrays.

@@ -16,6 +16,9 @@ py::dict geometryDict(const ManifestGeometry& g) {
   d["light_size"] = py::make_tuple(g.light.width, g.light.height);
   d["window"] = g.window;
   if (g.affine) d["affine"] = std::vector<double>(g.affine->m.begin(), g.affine->m.end());
+  if (g.homography) d["homography"] = std::vector<double>(g.homography->m.begin(), g.homography->m.end());
+  if (!g.map.empty()) d["map"] = g.map;
+  if (!g.pendingCalibration.empty()) d["pending_calibration"] = g.pendingCalibration;
   return d;
 }
 
@@ -60,8 +63,21 @@ exposure bracket with its exposure and colour space. Load with vitrail.load_mani
                              "The folder relative paths resolve against.")
       .def_property_readonly("working_space", [](const CaptureManifest& c) { return c.workingSpace; })
       .def_property_readonly("geometry", [](const CaptureManifest& c) { return c.geometry.toBandGeometry(); },
-                             "The BandGeometry (camera/light sizes, window, optional affine).")
+                             "The BandGeometry (camera/light sizes, window, and the affine map, homography, map file or "
+                             "calibration result the manifest gives).")
       .def_property_readonly("geometry_dict", [](const CaptureManifest& c) { return geometryDict(c.geometry); })
+      .def_property_readonly("calibration", [](const CaptureManifest& c) -> py::object {
+        if (c.calibration.empty()) return py::none();
+        py::dict d;
+        py::list frames;
+        for (const ManifestImage& f : c.calibration.frames) frames.append(sideDict(f));
+        d["frames"] = frames;
+        d["period"] = c.calibration.period > 0 ? py::object(py::int_(c.calibration.period)) : py::object(py::none());
+        d["output"] = c.calibration.output;
+        d["pending"] = !c.geometry.pendingCalibration.empty();
+        return d;
+      }, "The [calibration] table: frames (as pairs' sides), period (None = default), output folder, and "
+         "whether its result is still pending; None when the manifest names no calibration frames.")
       .def_property_readonly("pairs", &pairsList, "Every pair as a dict (files resolved to absolute paths), skipped ones included.")
       .def_property_readonly("frames", [](const CaptureManifest& c) { return c.usedPairs(); }, "Pairs not skipped.")
       .def_property_readonly("skipped", [](const CaptureManifest& c) {
@@ -89,6 +105,26 @@ exposure bracket with its exposure and colour space. Load with vitrail.load_mani
              return std::make_shared<FileStackSource>(c, s, cfg);
            },
            py::arg("side"), py::arg("config") = py::none(), "A FileStackSource over one side (headers checked now).")
+      .def("calibration_source", [](const CaptureManifest& c, py::object config) {
+             if (c.calibration.empty())
+               throw py::value_error("Manifest.calibration_source: '" + c.path + "' names no calibration frames "
+                                     "([calibration] frames = [...])");
+             // The frames as the observations of a manifest of their own, so that they are read,
+             // merged and converted into the working space exactly as the pairs are.
+             CaptureManifest frames = c;
+             frames.pairs.clear();
+             for (std::size_t i = 0; i < c.calibration.frames.size(); ++i) {
+               ManifestPair p;
+               p.index = int(i);
+               p.observation = c.calibration.frames[i];
+               frames.pairs.push_back(std::move(p));
+             }
+             const ColorConfig cfg = colorConfigArg(config);
+             py::gil_scoped_release nogil;
+             return std::make_shared<FileStackSource>(frames, ManifestSide::Observations, cfg);
+           },
+           py::arg("config") = py::none(),
+           "A FileStackSource over the calibration frames, in the working space (frame i = calibration.frames[i]).")
       .def("save", [](const CaptureManifest& c, py::object path) {
              const std::string p = fsPath(path);
              py::gil_scoped_release nogil;

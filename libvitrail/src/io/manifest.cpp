@@ -15,6 +15,7 @@
 #include <cctype>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -169,6 +170,8 @@ json parseDocument(const std::string& path, const std::string& text) {
 }
 
 /// Reads the JSON tree, collecting problems as "<where>: <what>".
+std::vector<std::string> matching(const fs::path& folder, const std::string& pattern);
+
 class Interpreter {
  public:
   Interpreter(std::string path, fs::path folder, const ColorConfig& config, std::vector<std::string>& problems)
@@ -346,7 +349,8 @@ class Interpreter {
       bad("(top level)", std::string("expected a table/object, got ") + root.type_name());
       return m;
     }
-    keys(root, "", {"format", "version", "description", "working_space", "geometry", "defaults", "hdr", "pairs"});
+    keys(root, "", {"format", "version", "description", "working_space", "geometry", "calibration", "defaults", "hdr",
+                   "pairs"});
     if (auto f = text(root, "format", "")) {
       if (*f == "vitrail-simulation")
         bad("format", "this is a 'vitrail simulate' manifest of .npy arrays, not a capture manifest of images");
@@ -369,7 +373,7 @@ class Interpreter {
       if (!g.is_object()) {
         bad("geometry", "expected a table");
       } else {
-        keys(g, "geometry", {"camera_size", "light_size", "window", "affine"});
+        keys(g, "geometry", {"camera_size", "light_size", "window", "affine", "homography", "map"});
         if (auto s = size(g, "camera_size", "geometry")) m.geometry.camera = *s;
         if (auto s = size(g, "light_size", "geometry")) m.geometry.light = *s;
         if (g.contains("window")) {
@@ -394,6 +398,84 @@ class Interpreter {
             if (ok) m.geometry.affine = af;
           }
         }
+        if (g.contains("homography")) {
+          // 9 numbers row-major, or 3 rows of 3.
+          const json& h = g["homography"];
+          json flat = json::array();
+          if (h.is_array() && h.size() == 3 && h[0].is_array()) {
+            for (const json& row : h)
+              if (row.is_array() && row.size() == 3)
+                for (const json& v : row) flat.push_back(v);
+          } else if (h.is_array()) {
+            flat = h;
+          }
+          if (flat.size() != 9) {
+            bad("geometry.homography", "expected 9 numbers (row-major) or 3 rows of 3: u = (h0 x + h1 y + h2) / "
+                                       "(h6 x + h7 y + h8), v = (h3 x + h4 y + h5) / (h6 x + h7 y + h8), got " + h.dump());
+          } else {
+            Homography2 hm;
+            bool ok = true;
+            for (int i = 0; i < 9; ++i) {
+              auto d = number(flat[i], detail::concat("geometry.homography[", i, "]"));
+              ok = ok && d.has_value();
+              if (d) hm.m[i] = *d;
+            }
+            if (ok) m.geometry.homography = hm;
+          }
+        }
+        if (auto f = text(g, "map", "geometry")) {
+          if (f->empty()) bad("geometry.map", "empty file name");
+          else m.geometry.map = file(*f);
+        }
+        if (int(m.geometry.affine.has_value()) + int(m.geometry.homography.has_value()) + int(!m.geometry.map.empty()) > 1)
+          bad("geometry", "give at most one of 'affine', 'homography' and 'map'");
+      }
+    }
+    if (root.contains("calibration")) {
+      const json& c = root["calibration"];
+      if (!c.is_object()) {
+        bad("calibration", "expected a table {frames = [...], period, output}");
+      } else {
+        keys(c, "calibration", {"frames", "period", "output", "colorspace", "note"});
+        const std::string space = colorSpace(c, "colorspace", "calibration");
+        if (!c.contains("frames")) {
+          bad("calibration", "missing 'frames': the calibration images, in vitrail.calibration_frame_names order, "
+                             "or a glob pattern ('cal/cal_*.exr', natural order)");
+        } else if (c["frames"].is_string()) {
+          const std::string pattern = c["frames"].get<std::string>();
+          std::vector<std::string> found;
+          try {
+            found = matching(folder_, pattern);
+          } catch (const IoError& e) {
+            bad("calibration.frames", e.what());
+          }
+          if (found.empty()) bad("calibration.frames", "no file in '" + folder_.string() + "' matches '" + pattern + "'");
+          for (const auto& f : found) {
+            ManifestImage img;
+            img.files.push_back({(folder_ / f).lexically_normal().string(), std::nullopt, std::nullopt});
+            img.colorSpace = space;
+            m.calibration.frames.push_back(std::move(img));
+          }
+        } else if (c["frames"].is_array() && !c["frames"].empty()) {
+          const json& list = c["frames"];
+          for (std::size_t i = 0; i < list.size(); ++i) {
+            ManifestImage img = side(list[i], detail::concat("calibration.frames[", i, "]"));
+            if (img.colorSpace.empty()) img.colorSpace = space;
+            m.calibration.frames.push_back(std::move(img));
+          }
+        } else {
+          bad("calibration.frames", "expected a non-empty list of files or a glob pattern, got " + c["frames"].dump());
+        }
+        if (c.contains("period")) {
+          const json& pv = c["period"];
+          if (!pv.is_number_integer() || pv.get<std::int64_t>() < 2 || pv.get<std::int64_t>() % 2 != 0 ||
+              pv.get<std::int64_t>() > (1 << 20))
+            bad("calibration.period", "expected an even integer >= 2 (light pixels), got " + pv.dump());
+          else
+            m.calibration.period = int(pv.get<std::int64_t>());
+        }
+        const auto out = text(c, "output", "calibration");
+        m.calibration.output = file(out && !out->empty() ? *out : std::string("calibration"));
       }
     }
     if (root.contains("defaults")) {
@@ -546,8 +628,64 @@ std::vector<std::string> matching(const fs::path& folder, const std::string& pat
 BandGeometry ManifestGeometry::toBandGeometry() const {
   require(camera.width > 0 && camera.height > 0, "manifest geometry: camera_size is not set");
   require(light.width > 0 && light.height > 0, "manifest geometry: light_size is not set");
-  return affine ? BandGeometry(camera, light, window, *affine) : BandGeometry(camera, light, window);
+  require(pendingCalibration.empty(), "manifest geometry: the manifest names calibration frames but '",
+          pendingCalibration, "' holds no calibration.json yet: run 'vitrail calibrate --manifest MANIFEST' first");
+  if (affine) return BandGeometry(camera, light, window, *affine);
+  if (homography) return BandGeometry(camera, light, window, *homography);
+  if (map.empty()) return BandGeometry(camera, light, window);
+  const Image img = readImage(map);
+  if (img.channels() < 2)
+    throw FormatError(detail::concat("manifest geometry: map '", map, "' has ", img.channels(),
+                                     " channel(s); expected u, v (light position of each camera pixel centre)"));
+  if (img.width() != camera.width || img.height() != camera.height)
+    throw FormatError(detail::concat("manifest geometry: map '", map, "' is ", img.width(), "x", img.height(),
+                                     ", the camera ", camera.width, "x", camera.height));
+  auto dense = std::make_shared<DenseMap>();
+  dense->size = camera;
+  dense->uv.resize(std::size_t(camera.area()) * 2);
+  for (int y = 0; y < camera.height; ++y)
+    for (int x = 0; x < camera.width; ++x)
+      for (int k = 0; k < 2; ++k) dense->uv[2 * (std::size_t(y) * camera.width + x) + k] = img.at(y, x, k);
+  try {
+    return BandGeometry(camera, light, window, std::shared_ptr<const DenseMap>(std::move(dense)));
+  } catch (const InvalidArgument& e) {
+    throw FormatError("manifest geometry: map '" + map + "': " + e.what());
+  }
 }
+
+namespace {
+/// The geometry a finished calibration left in `folder` (calibration.json, map.exr), into `g`;
+/// false when there is none yet.
+bool readCalibrationResult(const std::string& folder, ManifestGeometry& g, std::vector<std::string>& problems,
+                           const std::string& manifestPath) {
+  const fs::path json_path = fs::path(folder) / "calibration.json";
+  std::error_code ec;
+  if (!fs::is_regular_file(json_path, ec)) return false;
+  json r;
+  try {
+    r = json::parse(readText(json_path.string()));
+  } catch (const std::exception& e) {
+    problems.push_back(manifestPath + ": calibration result '" + json_path.string() + "': " + e.what());
+    return true;
+  }
+  const std::string model = r.value("model", std::string());
+  if (model == "homography" && r.contains("homography") && r["homography"].is_array()) {
+    Homography2 h;
+    std::size_t i = 0;
+    for (const json& row : r["homography"])
+      for (const json& v : row)
+        if (i < 9 && v.is_number()) h.m[i++] = v.get<double>();
+    if (i != 9) {
+      problems.push_back(manifestPath + ": calibration result '" + json_path.string() + "': 'homography' is not 3x3");
+      return true;
+    }
+    g.homography = h;
+  } else {
+    g.map = (fs::path(folder) / "map.exr").lexically_normal().string();
+  }
+  return true;
+}
+}  // namespace
 
 int CaptureManifest::usedPairs() const {
   return int(std::count_if(pairs.begin(), pairs.end(), [](const ManifestPair& p) { return p.skip.empty(); }));
@@ -661,10 +799,26 @@ std::vector<ResolvedFrame> resolveSide(const CaptureManifest& m, ManifestSide si
 std::vector<std::string> checkManifest(const CaptureManifest& m, const ColorConfig& config) {
   std::vector<std::string> problems;
   const std::string prefix = m.path.empty() ? std::string("manifest") : m.path;
-  try {
-    (void)m.geometry.toBandGeometry();
-  } catch (const std::exception& e) {
-    problems.push_back(prefix + ": geometry: " + e.what());
+  // A pending calibration is not a problem of the manifest: 'vitrail calibrate' resolves it.
+  if (m.geometry.pendingCalibration.empty()) {
+    try {
+      (void)m.geometry.toBandGeometry();
+    } catch (const std::exception& e) {
+      problems.push_back(prefix + ": geometry: " + e.what());
+    }
+  }
+  for (std::size_t i = 0; i < m.calibration.frames.size(); ++i) {
+    for (const ManifestFile& f : m.calibration.frames[i].files) {
+      try {
+        const Size2 size = imageInfo(f.path).size;
+        if (m.geometry.camera.width > 0 && size != m.geometry.camera)
+          problems.push_back(detail::concat(prefix, ": calibration.frames[", i, "]: '", f.path, "' is ", size.width, "x",
+                                            size.height, ", the camera ", m.geometry.camera.width, "x",
+                                            m.geometry.camera.height));
+      } catch (const IoError& e) {
+        problems.push_back(detail::concat(prefix, ": calibration.frames[", i, "]: ", e.what()));
+      }
+    }
   }
   if (m.usedPairs() == 0) problems.push_back(prefix + ": pairs: no pair left once the skipped ones are removed");
   for (ManifestSide s : {ManifestSide::Observations, ManifestSide::Illuminations}) {
@@ -711,6 +865,11 @@ CaptureManifest loadManifest(const std::string& path, const ColorConfig& config,
     }
     break;
   }
+  // Calibration frames and no explicit map: the geometry is the calibration's result.
+  ManifestGeometry& g = m.geometry;
+  if (!m.calibration.empty() && !g.affine && !g.homography && g.map.empty() &&
+      !readCalibrationResult(m.calibration.output, g, problems, path))
+    g.pendingCalibration = m.calibration.output;
   if (!problems.empty()) throw FormatError("invalid capture manifest:\n" + joined(problems));
   if (checkFiles) {
     problems = checkManifest(m, config);
@@ -718,6 +877,23 @@ CaptureManifest loadManifest(const std::string& path, const ColorConfig& config,
   }
   return m;
 }
+
+namespace {
+/// Whether every float in `j` survives printing with 6 significant digits (toml++'s relaxed
+/// precision, which prints like an ostream's default).
+bool shortFloatsExact(const json& j) {
+  if (j.is_number_float()) {
+    const double v = j.get<double>();
+    std::ostringstream os;
+    os << v;
+    return std::strtod(os.str().c_str(), nullptr) == v;
+  }
+  if (j.is_structured())
+    for (const auto& x : j)
+      if (!shortFloatsExact(x)) return false;
+  return true;
+}
+}  // namespace
 
 void saveManifest(const CaptureManifest& m, const std::string& path) {
   const std::string ext = lower(fs::path(path).extension().string());
@@ -732,7 +908,19 @@ void saveManifest(const CaptureManifest& m, const std::string& path) {
   if (m.geometry.light.width > 0) g["light_size"] = {m.geometry.light.width, m.geometry.light.height};
   g["window"] = m.geometry.window;
   if (m.geometry.affine) g["affine"] = std::vector<double>(m.geometry.affine->m.begin(), m.geometry.affine->m.end());
+  if (m.geometry.homography)
+    g["homography"] = std::vector<double>(m.geometry.homography->m.begin(), m.geometry.homography->m.end());
+  if (!m.geometry.map.empty()) g["map"] = fs::path(m.geometry.map).lexically_proximate(folder).generic_string();
   root["geometry"] = g;
+  if (!m.calibration.empty()) {
+    json c = json::object();
+    json frames = json::array();
+    for (const ManifestImage& img : m.calibration.frames) frames.push_back(sideJson(img, folder));
+    c["frames"] = frames;
+    if (m.calibration.period > 0) c["period"] = m.calibration.period;
+    c["output"] = fs::path(m.calibration.output).lexically_proximate(folder).generic_string();
+    root["calibration"] = c;
+  }
   if (!m.observationColorSpace.empty() || !m.illuminationColorSpace.empty()) {
     json d = json::object();
     if (!m.observationColorSpace.empty()) d["observation_colorspace"] = m.observationColorSpace;
@@ -768,9 +956,10 @@ void saveManifest(const CaptureManifest& m, const std::string& path) {
           }
     std::ostringstream os;
     os << "# VITRAIL capture manifest (docs/capture_manifest.md); paths relative to this file's folder.\n";
-    // Shortest round-tripping floats (0.85, not 0.84999999999999998) and "double-quoted" strings.
-    const auto flags = (toml::toml_formatter::default_flags | toml::format_flags::relaxed_float_precision) &
-                       ~toml::format_flags::allow_literal_strings;
+    // "double-quoted" strings; floats short (0.85, not 0.84999999999999998) when 6 significant
+    // digits give every float of the file back exactly, else all at 17 (a fitted homography).
+    auto flags = toml::toml_formatter::default_flags & ~toml::format_flags::allow_literal_strings;
+    if (shortFloatsExact(root)) flags = flags | toml::format_flags::relaxed_float_precision;
     os << toml::toml_formatter(t, flags) << "\n";
     text = os.str();
   }

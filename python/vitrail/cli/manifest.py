@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from ._args import Formatter, RenamedFlag, odd_window, positive_int
 from ._errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, CliError
 from ._files import load_capture, manifest_problems
@@ -108,14 +110,25 @@ def run_check(args) -> int:
     if problems:
         raise CliError(manifest_problems("invalid capture manifest:\n" + "\n".join(problems)), EXIT_FAILURE)
     if not args.quiet:
-        g = m.geometry
+        gd = m.geometry_dict
+        cal = m.calibration
         obs, ill = m.observations, m.illuminations
         brackets = sum(1 for p in m.pairs if not p["skip"] and p["observation"]["bracket"])
         print(f"{args.manifest}: ok")
         print(f"  pairs          {m.frames} used of {len(m.pairs)}" + (f", {brackets} bracketed" if brackets else ""))
-        print(f"  camera         {g.camera_size[0]}x{g.camera_size[1]}, {obs.channels} channel(s)")
-        print(f"  light          {g.light_size[0]}x{g.light_size[1]}, {ill.channels} channel(s)")
-        print(f"  window         {g.window}" + (f", affine {list(g.affine)}" if g.affine is not None else ""))
+        print(f"  camera         {gd['camera_size'][0]}x{gd['camera_size'][1]}, {obs.channels} channel(s)")
+        print(f"  light          {gd['light_size'][0]}x{gd['light_size'][1]}, {ill.channels} channel(s)")
+        print(f"  window         {gd['window']}")
+        if cal is not None:
+            state = "pending: run 'vitrail calibrate --manifest " + args.manifest + "'" if cal["pending"] else "done"
+            print(f"  calibration    {len(cal['frames'])} frame(s) -> {cal['output']} ({state})")
+        if gd.get("pending_calibration") is None:
+            g = m.geometry
+            what = {"scaling": "scaling (fronto-parallel)", "affine": f"affine {list(g.affine or ())}",
+                    "homography": "homography " + str(np.round(g.homography, 6).tolist()),
+                    "dense": f"map {gd.get('map', '')}"}[g.map_kind]
+            blind = f", {g.blind_pixels} pixel(s) see no light plane" if g.blind_pixels else ""
+            print(f"  map            {what}{blind}")
         print(f"  working space  {m.working_space}")
         for i, reason in m.skipped:
             print(f"  skipped        pairs[{i}]: {reason}")

@@ -184,10 +184,11 @@ class _Inputs:
     """What recovery reads: two stacks (arrays, or file-backed sources read region by region) and
     the geometry. Built apart from the recovery call so that any input feeds either path."""
 
-    def __init__(self, observations, illuminations, camera, light, window, affine=None, color_space=None,
+    def __init__(self, observations, illuminations, camera, light, window, mapped=None, color_space=None,
                  what="", skipped=()):
         self.observations, self.illuminations = observations, illuminations
-        self.camera, self.light, self.window, self.affine = camera, light, window, affine
+        self.camera, self.light, self.window = camera, light, window
+        self.mapped = mapped  # a BandGeometry whose camera-to-light map to keep (a manifest's), else None
         self.color_space, self.what, self.skipped = color_space, what, list(skipped)
 
     @property
@@ -198,8 +199,9 @@ class _Inputs:
     def geometry(self):
         import vitrail
 
-        kwargs = {} if self.affine is None else {"affine": list(self.affine)}
-        return vitrail.BandGeometry(camera_size=self.camera, light_size=self.light, window=self.window, **kwargs)
+        if self.mapped is not None:
+            return self.mapped.with_window(self.window)
+        return vitrail.BandGeometry(camera_size=self.camera, light_size=self.light, window=self.window)
 
 
 def _read_manifest(path: str) -> dict:
@@ -268,16 +270,22 @@ def _inputs_from_simulation(path, camera, light, window) -> _Inputs:
 
 
 def _inputs_from_capture(path, camera, light, window) -> _Inputs:
+    import vitrail
+
     m = load_capture(path)
-    g = m.geometry
+    try:
+        g = m.geometry  # the manifest's map: affine, homography, map file or calibration result
+    except ValueError as exc:
+        raise CliError(f"{path}: {exc}", EXIT_USAGE) from None
+    except (OSError, vitrail.Error) as exc:  # a map file that cannot be read or does not fit
+        raise CliError(f"{path}: {exc}", EXIT_FAILURE) from None
     for flag, given, have, name in (("--camera", camera, g.camera_size, "camera_size"),
                                     ("--light", light, g.light_size, "light_size")):
         if given is not None and tuple(given) != tuple(have):
             raise CliError(f"{path}: geometry.{name} is {have[0]}x{have[1]} but {flag} is {given[0]}x{given[1]}; "
                            f"leave {flag} out to use the manifest's", EXIT_USAGE)
-    affine = list(g.affine) if g.affine is not None else None
     src = _Inputs(m.observations, m.illuminations, tuple(g.camera_size), tuple(g.light_size),
-                  window if window is not None else int(g.window), affine=affine, color_space=m.working_space,
+                  window if window is not None else int(g.window), mapped=g, color_space=m.working_space,
                   what=path, skipped=m.skipped)
     src.manifest = m
     return src

@@ -4,7 +4,8 @@
 ///
 /// A manifest lists the observation/illumination pairs of a capture — each side one image file
 /// or an exposure bracket of files with their exposures — with the geometry (camera and light
-/// sizes, window, optional affine map), the working colour space and each entry's colour space.
+/// sizes, window, an optional camera-to-light map or the calibration frames it is measured from),
+/// the working colour space and each entry's colour space.
 /// The schema, with a full example, is `docs/capture_manifest.md`. TOML (`.toml`) and JSON
 /// (`.json`, or any file starting with `{`) hold the same structure.
 ///
@@ -63,14 +64,35 @@ struct ManifestPair {
   std::string skip;  ///< non-empty: the pair is left out, with this reason
 };
 
-/// Geometry of the capture; zero sizes mean "from the first pair's files" until loaded.
+/// Geometry of the capture; zero sizes mean "from the first pair's files" until loaded. At most
+/// one camera-to-light map is given: an affine map, a homography, or a map file; none is the
+/// default scaling, unless the manifest names calibration frames (then the calibration's result).
 struct ManifestGeometry {
   Size2 camera;
   Size2 light;
   int window = 9;
   std::optional<Affine2> affine;
-  /// \throw InvalidArgument if a size is not set or the window is not a positive odd number.
+  /// Row-major 3x3: u = (h0 x + h1 y + h2) / (h6 x + h7 y + h8), v likewise with h3..h5.
+  std::optional<Homography2> homography;
+  /// An image (EXR) whose first two channels are the light (u, v) of every camera pixel centre,
+  /// NaN where a pixel sees no light plane: the `map.exr` that `vitrail calibrate` writes.
+  std::string map;
+  /// Non-empty: the manifest names calibration frames whose result (this folder's
+  /// calibration.json) does not exist yet, so there is no geometry until `vitrail calibrate`.
+  std::string pendingCalibration;
+  /// \throw InvalidArgument if a size is not set, the window is not a positive odd number or
+  ///        calibration is pending; IoError / FormatError for a map file that cannot be read or
+  ///        does not match the camera.
   BandGeometry toBandGeometry() const;
+};
+
+/// The structured-light frames a capture was calibrated from (`vitrail.calibration_patterns`),
+/// in the order `vitrail.calibration_frame_names` gives.
+struct ManifestCalibration {
+  std::vector<ManifestImage> frames;
+  int period = 0;      ///< the patterns' period in light pixels; 0 = the default
+  std::string output;  ///< folder the result goes to (default: `calibration` beside the manifest)
+  bool empty() const { return frames.empty(); }
 };
 
 /// A capture manifest, loaded.
@@ -81,6 +103,7 @@ struct CaptureManifest {
   std::string observationColorSpace;   ///< default colour space of observations ("" = file rules)
   std::string illuminationColorSpace;  ///< default colour space of illuminations ("" = file rules)
   ManifestGeometry geometry;
+  ManifestCalibration calibration;
   HdrMergeOptions hdr;
   std::vector<ManifestPair> pairs;
 
