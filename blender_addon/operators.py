@@ -106,7 +106,7 @@ def recover(manifest: str, output: str, dictionary: str = "", shift: int = 1,
             raise FileNotFoundError(f"{dictionary}: dictionary not found")
         D = vitrail.load_dictionary_exr(dictionary)
         if int(D.window) != int(g.window):
-            g = vitrail.BandGeometry(camera_size=g.camera_size, light_size=g.light_size, window=int(D.window))
+            g = g.with_window(int(D.window))  # keeps the manifest's camera-to-light map
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", vitrail.VitrailWarning)
         if hasattr(vitrail, "recover_tiled"):

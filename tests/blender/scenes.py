@@ -20,12 +20,13 @@ def hdri(name: str = "forest") -> str:
     return os.path.join(bpy.utils.system_resource("DATAFILES"), "studiolights", "world", f"{name}.exr")
 
 
-def make_ltm(path: str, camera=(32, 32), light=(16, 16), window=5, channels=3, seed=1):
-    """A small simulated stained-glass LTM saved to ``path``; returns the Ltm."""
+def make_ltm(path: str, camera=(32, 32), light=(16, 16), window=5, channels=3, seed=1, **camera_to_light):
+    """A small simulated stained-glass LTM saved to ``path``; returns the Ltm. ``camera_to_light``:
+    a map for BandGeometry (``homography=`` or ``camera_to_light=``), else the default scaling."""
     import vitrail
     import vitrail.simulate as sim
 
-    g = vitrail.BandGeometry(camera_size=camera, light_size=light, window=window)
+    g = vitrail.BandGeometry(camera_size=camera, light_size=light, window=window, **camera_to_light)
     ltm = sim.glass(g, channels=channels, seed=seed, pane_size=10).ltm
     ltm.save(path)
     return vitrail.load(path)

@@ -48,6 +48,34 @@ def test_image_equals_library_relight_of_the_same_ltm_and_light(scene, ltm_file)
     assert got[..., 3].min() == 0.0 and got[..., 3].max() > 0.3  # lead came and glass
 
 
+def test_a_calibrated_window_relights_through_its_map(scene, tmp_path):
+    """A window photographed in perspective through a lens that vignettes its corners to black: a
+    measured (dense) map, NaN where a pixel sees no light plane. The node relights it as the
+    library does, and those pixels stay black and clear of transmittance."""
+    import vitrail
+
+    H = np.array([[0.55, 0.03, -0.8], [-0.02, 0.5, 0.2], [0.004, 0.006, 1.0]])  # camera -> light, tilted
+    persp = vitrail.BandGeometry(camera_size=(32, 32), light_size=(16, 16), window=5, homography=H)
+    uv = persp.light_positions().astype(np.float32)
+    ys, xs = np.mgrid[0:32, 0:32] + 0.5
+    uv[np.hypot(xs - 16, ys - 16) > 19] = np.nan
+    path = str(tmp_path / "tilted.exr")
+    ltm = scenes.make_ltm(path, camera_to_light=uv)
+    g = ltm.geometry
+    assert g.map_kind == "dense" and 0 < g.blind_pixels < 32 * 32 / 4
+    scenes.env_world(scene, scenes.hdri("courtyard"), rotation_z=0.3)
+    obj, _mat, vw = scenes.window(scene)
+    vw.filepath = path
+    assert vw.status_level == "OK", vw.status
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    light, _ = node_mod.sky_light(vw, scene, depsgraph, g.light_size, np.array(obj.matrix_world))
+    got = node_mod.read_image(vw)
+    np.testing.assert_allclose(got[..., :3], ltm.relight(light), rtol=HALF, atol=1e-7)
+    blind = ~g.light_mask()
+    assert np.all(got[blind] == 0)
+    assert got[~blind][..., 3].max() > 0.3
+
+
 def test_full_precision_is_the_library_relight(scene, ltm_file):
     path, ltm = ltm_file
     scenes.env_world(scene, scenes.hdri("courtyard"), rotation_z=0.3)
