@@ -116,8 +116,20 @@ def test_manifest_calibration_then_recovery(capture_folder, capsys, tmp_path):
     def psnr(x):
         return 10 * np.log10(ref.max() ** 2 / np.mean((x - ref) ** 2))
 
-    assert psnr(ltm.relight(light)) > psnr(oracle.relight(light)) - 1.0
-    assert psnr(ltm.relight(light)) > 30
+    calibrated = psnr(ltm.relight(light))
+    assert calibrated > psnr(oracle.relight(light)) - 1.0
+    assert calibrated > 30
+    # Affine-only recovery: the best affine map to the calibrated one drifts by up to ~1.7 light
+    # px across the frame, and the glass's 5x5 transport slips out of its window.
+    seen = got.light_mask() & np.all((pos := got.light_positions()) >= 0, axis=-1) & \
+        (pos[..., 0] < LIGHT[0]) & (pos[..., 1] < LIGHT[1])
+    ys, xs = np.mgrid[0:CAMERA[1], 0:CAMERA[0]] + 0.5
+    A = np.stack([xs[seen], ys[seen], np.ones(seen.sum())], axis=1)
+    coef = np.linalg.lstsq(A, pos[seen], rcond=None)[0]
+    affine = vitrail.BandGeometry(camera_size=CAMERA, light_size=LIGHT, window=5,
+                                  affine=tuple(coef[:, 0]) + tuple(coef[:, 1]))
+    affine_only = psnr(vitrail.recover_banded(Y, L, affine).relight(light))
+    assert affine_only < calibrated - 20, (affine_only, calibrated)
 
 
 def test_explicit_maps_in_the_manifest(capture_folder, tmp_path, capsys):

@@ -96,6 +96,26 @@ def test_banded_cluster_file_is_byte_identical_to_the_local_tiled_run(client, tm
     assert not (tmp_path / "cluster.exr.partial").exists()
 
 
+@pytest.mark.parametrize("kind", ["homography", "dense"])
+def test_calibrated_maps_travel_to_the_workers(client, tmp_path, kind):
+    """A calibrated geometry (a tilted camera's homography with a horizon through the frame, or
+    the dense map it gives, with NaN pixels) pickles to the workers: the file is the local one."""
+    H = np.array([[0.5, 0.02, 0.3], [0.01, 0.45, -2.0], [0.0, 0.02, 0.6]])
+    H[2] = [0.0, 0.03, -0.3]  # w' = 0.03 (y + 1/2) - 0.3: rows 0-9 see no light plane
+    g = vitrail.BandGeometry(camera_size=(40, 30), light_size=(20, 15), window=5, homography=H)
+    if kind == "dense":
+        uv = g.light_positions().astype(np.float32)
+        uv[20:23, 5:9] = np.nan
+        g = vitrail.BandGeometry(camera_size=(40, 30), light_size=(20, 15), window=5, camera_to_light=uv)
+    assert g.blind_pixels > 0
+    truth = sim.glass(g, channels=3, material="heterogeneous", seed=7).ltm
+    L = sim.patterns("gaussian", 40, light_size=g.light_size, channels=1, seed=8)
+    Y = sim.observe(truth, L, noise=0.01, seed=9)
+    a, b, local, remote = local_and_cluster(client, tmp_path, Y, L, g, tile=16)
+    assert remote == local and b["tiles_computed"] == a["tiles"] == 6
+    assert vitrail.load(tmp_path / "cluster.exr").geometry == g
+
+
 @pytest.mark.parametrize("mu", ["auto", 0.8])
 def test_sparse_cluster_file_is_byte_identical_including_mu_auto_across_workers(client, tmp_path, mu):
     g, Y, L, D = sparse_problem()
