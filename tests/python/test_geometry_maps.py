@@ -321,3 +321,30 @@ def test_half_blind_dense_entries_are_refused_naming_the_pixel():
     m[2, 4, 0] = np.inf
     with pytest.raises(ValueError, match=r"\(4, 2\)"):
         vitrail.BandGeometry(camera_size=(12, 10), light_size=(8, 7), window=3, camera_to_light=m)
+
+
+def test_tier_models_keep_the_map_and_are_chosen_by_measurement(tmp_path):
+    """Tier fits (transmittance, shared PSF per sub-pixel phase) keep a homography; choose_tiers
+    measures them on held-out light like any other, and a clear pane seen in perspective, whose
+    centres fall anywhere in their light pixels, is not forced into one delta per row."""
+    H = np.array([[0.45, 0.02, 1.0], [0.01, 0.42, 1.2], [0.002, 0.003, 1.0]])
+    g = vitrail.BandGeometry(camera_size=(32, 32), light_size=(16, 16), window=5, homography=H)
+    s = sim.glass(g, channels=1, material="clear", seed=2)
+    for model in (vitrail.fit_transmittance(s.ltm), vitrail.fit_homogeneous(s.ltm)):
+        assert model.geometry.map_kind == "homography"
+        light = np.random.default_rng(1).random((16, 16, 1)).astype(np.float32)
+        np.testing.assert_allclose(model.relight(light), oracles.relight_oracle(model, light), rtol=1e-5, atol=1e-6)
+    held = sim.patterns("gaussian", 4, g.light_size, channels=1, seed=1)
+    rep = vitrail.choose_tiers(s.ltm, held, min_snr_db=40, tile_size=16)
+    snr = {c["label"]: c["snr_db"] for c in rep.candidates}
+    assert snr["transmittance"] < 40 and "transmittance" not in rep.tiers()
+
+
+def test_info_names_the_map(tmp_path, make_ltm, rng, capsys):
+    from vitrail.cli import main
+
+    g = vitrail.BandGeometry(**MAPS[3][1])
+    make_ltm(g, 1, rng)[0].save(tmp_path / "d.exr")
+    assert main(["info", str(tmp_path / "d.exr")]) == 0
+    out = capsys.readouterr().out
+    assert "map             dense (measured, part 'cameraToLight'); 3 camera pixel(s) see no light plane" in out

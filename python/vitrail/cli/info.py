@@ -58,6 +58,13 @@ def run(args) -> int:
         rows.append(("window", f"{info['window']}x{info['window']}"))
     if info.get("affine") is not None:
         rows.append(("affine", str(info["affine"])))
+    if info.get("map") in ("homography", "dense"):
+        g = info["geometry"]
+        what = ("homography " + str([[round(float(v), 6) for v in row] for row in g.homography])
+                if info["map"] == "homography" else "dense (measured, part 'cameraToLight')")
+        if info.get("blind_pixels"):
+            what += f"; {info['blind_pixels']} camera pixel(s) see no light plane"
+        rows.append(("map", what))
     for key, label in (("channels", "channels"), ("coupling", "coupling")):
         if key in info:
             rows.append((label, str(info[key])))
