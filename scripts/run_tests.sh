@@ -19,10 +19,22 @@ if [ "${VITRAIL_SKIP_ASAN:-0}" != 1 ]; then
   if { [ -f "$ASAN_BUILD_DIR/build.ninja" ] || cmake -S . -B "$ASAN_BUILD_DIR" -G Ninja -DVITRAIL_SANITIZE=ON \
          -DVITRAIL_BUILD_PYTHON=OFF -DCMAKE_BUILD_TYPE=Debug "-DCMAKE_CXX_FLAGS_DEBUG=-O1 -g" \
          -DCMAKE_INTERPROCEDURAL_OPTIMIZATION=OFF "${launcher[@]}"; } &&
-     cmake --build "$ASAN_BUILD_DIR" --target vitrail_tests -j "$(nproc)"; then
+     cmake --build "$ASAN_BUILD_DIR" --target vitrail_tests fuzz_ltm_reader -j "$(nproc)"; then
     ASAN_OPTIONS=halt_on_error=1:abort_on_error=1:detect_leaks=1:strict_init_order=1 \
     UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
       "$ASAN_BUILD_DIR/tests/cpp/vitrail_tests" --gtest_brief=1 || status=1
+    # The LTM file readers against mutated files for a bounded time (tests/fuzz): a crash, a
+    # sanitizer report or any exception but FormatError fails. VITRAIL_FUZZ_SECONDS (default 60;
+    # 0 leaves it out).
+    FUZZ_SECONDS=${VITRAIL_FUZZ_SECONDS:-60}
+    if [ "$FUZZ_SECONDS" != 0 ]; then
+      echo "== LTM file readers fuzzed for $FUZZ_SECONDS s under ASan + UBSan (tests/fuzz) =="
+      FUZZ="$ASAN_BUILD_DIR/tests/fuzz/fuzz_ltm_reader"
+      mkdir -p "$ASAN_BUILD_DIR/seeds"
+      { ASAN_OPTIONS=detect_leaks=0 "$FUZZ" --make-seeds "$ASAN_BUILD_DIR/seeds" &&
+        ASAN_OPTIONS=halt_on_error=1:abort_on_error=1:detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+          "$FUZZ" --seconds "$FUZZ_SECONDS" "$ASAN_BUILD_DIR"/seeds/*.exr; } || status=1
+    fi
   else
     status=1
   fi

@@ -11,9 +11,12 @@
 //  - otherwise (g++ with ASan/UBSan): a standalone driver that runs files, or mutates seeds
 //      build-fuzz/fuzz_ltm_reader --make-seeds build-fuzz/seeds
 //      build-fuzz/fuzz_ltm_reader --mutate 20000 build-fuzz/seeds/*.exr
+//      build-fuzz/fuzz_ltm_reader --seconds 60 build-fuzz/seeds/*.exr   (what scripts/run_tests.sh runs)
 #include <sys/mman.h>
 #include <unistd.h>
 
+#include <chrono>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
@@ -116,6 +119,32 @@ void makeSeeds(const std::string& dir) {
   const Ltm c = Ltm::fromCodes(g.withWindow(5), 3, atoms, rs, terms);
   saveLtm(c, dir + "/coded.exr", o);
   saveDictionaryExr(Dictionary::fromAtoms(3, std::vector<float>(5 * 9, 0.5f)), dir + "/dictionary.exr");
+  // Calibrated maps: a homography (an m33d with a general third column) on a crop (offset
+  // attributes), and a dense map in its own part with NaN (blind) pixels.
+  const BandGeometry gh({12, 10}, {3, 4}, 3, Homography2{{0.25, 0.01, 0.1, 0.0, 0.4, 0.2, 0.002, 0.001, 1.0}});
+  Ltm hb = Ltm::zeros(gh.cropped(2, 3, {6, 5}, 0, 0, {3, 4}), 1);
+  for (int y = 0; y < 5; ++y)
+    for (int x = 0; x < 6; ++x)
+      for (int i = 0; i < 9; ++i) hb.weights(x, y, 0)[i] = u(rng);
+  clearStructuralZeros(hb);
+  saveLtm(hb, dir + "/homography.exr", o);
+  auto dense = std::make_shared<DenseMap>();
+  dense->size = {6, 5};
+  for (int y = 0; y < 5; ++y)
+    for (int x = 0; x < 6; ++x) {
+      const bool blind = (x + y) % 7 == 0;
+      dense->uv.push_back(blind ? std::nanf("") : 0.5f * x + 0.1f);
+      dense->uv.push_back(blind ? std::nanf("") : 0.7f * y + 0.2f);
+    }
+  const BandGeometry gd({6, 5}, {3, 4}, 3, std::shared_ptr<const DenseMap>(dense));
+  Ltm db = Ltm::zeros(gd, 1);
+  for (int y = 0; y < 5; ++y)
+    for (int x = 0; x < 6; ++x)
+      for (int i = 0; i < 9; ++i) db.weights(x, y, 0)[i] = u(rng);
+  clearStructuralZeros(db);
+  saveLtm(db, dir + "/dense.exr", o);
+  const Ltm dc = Ltm::fromCodes(gd.withWindow(5), 1, atoms, std::vector<std::uint64_t>(31, 0), {});
+  saveLtm(dc, dir + "/dense_coded.exr", o);
   std::printf("seeds written to %s\n", dir.c_str());
 }
 
@@ -149,6 +178,7 @@ void mutate(std::string& d, std::mt19937& rng) {
 int main(int argc, char** argv) {
   std::vector<std::string> files;
   long mutations = 0;
+  double seconds = 0;  // > 0: mutate until this much time has passed (and at least `mutations`)
   unsigned seed = 1;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -157,6 +187,8 @@ int main(int argc, char** argv) {
       return 0;
     } else if (a == "--mutate" && i + 1 < argc) {
       mutations = std::atol(argv[++i]);
+    } else if (a == "--seconds" && i + 1 < argc) {
+      seconds = std::atof(argv[++i]);
     } else if (a == "--seed" && i + 1 < argc) {
       seed = unsigned(std::atol(argv[++i]));
     } else {
@@ -164,20 +196,23 @@ int main(int argc, char** argv) {
     }
   }
   if (files.empty()) {
-    std::fprintf(stderr, "usage: %s [--make-seeds DIR] [--mutate N] [--seed S] FILE...\n", argv[0]);
+    std::fprintf(stderr, "usage: %s [--make-seeds DIR] [--mutate N] [--seconds T] [--seed S] FILE...\n", argv[0]);
     return 2;
   }
   std::vector<std::string> inputs;
   for (const auto& f : files) inputs.push_back(readFile(f));
   for (const auto& in : inputs) run(in);
   std::mt19937 rng(seed);
-  for (long k = 0; k < mutations; ++k) {
+  const auto start = std::chrono::steady_clock::now();
+  const auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  long k = 0;
+  for (; k < mutations || (seconds > 0 && elapsed() < seconds); ++k) {
     std::string d = inputs[std::size_t(rng() % inputs.size())];
     mutate(d, rng);
     run(d);
     if ((k + 1) % 5000 == 0) std::printf("%ld mutations\n", k + 1);
   }
-  std::printf("%zu files, %ld mutations: no crash, only FormatError\n", inputs.size(), mutations);
+  std::printf("%zu files, %ld mutations in %.0f s: no crash, only FormatError\n", inputs.size(), k, elapsed());
   return 0;
 }
 #endif
