@@ -182,9 +182,9 @@ def test_colour_override_names_the_ltm_space(scene, ltm_file):
     assert "ACEScg" in vw.status
     import vitrail
 
-    light = vitrail.convert_colorspace(np.full((1, 1, 3), 0.5, np.float32), "Linear Rec.709", "ACEScg")[0, 0]
+    light = vitrail.convert_color_space(np.full((1, 1, 3), 0.5, np.float32), "Linear Rec.709", "ACEScg")[0, 0]
     relit = ltm.band().sum(axis=(3, 4)) * light
-    expected = vitrail.convert_colorspace(np.ascontiguousarray(relit, np.float32), "ACEScg", "Linear Rec.709")
+    expected = vitrail.convert_color_space(np.ascontiguousarray(relit, np.float32), "ACEScg", "Linear Rec.709")
     np.testing.assert_allclose(node_mod.read_image(vw)[..., :3], expected, rtol=1e-4, atol=1e-6)
     assert np.abs(expected - rec709).max() > 1e-3
 
@@ -215,8 +215,8 @@ def test_window_recorded_in_acescg_relights_as_acescg(scene, tmp_path, how):
     assert vw.status_level == "OK" and "ACEScg" in vw.status, vw.status
     light, _ = node_mod.sky_light(vw, scene, bpy.context.evaluated_depsgraph_get(), g.light_size,
                                   np.array(obj.matrix_world))
-    relit = ltm.relight(vitrail.convert_colorspace(light, "Linear Rec.709", "ACEScg"))
-    expected = vitrail.convert_colorspace(relit, "ACEScg", "Linear Rec.709")
+    relit = ltm.relight(vitrail.convert_color_space(light, "Linear Rec.709", "ACEScg"))
+    expected = vitrail.convert_color_space(relit, "ACEScg", "Linear Rec.709")
     got = node_mod.read_image(vw)[..., :3]
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
     # Read as Rec.709 (the bug this guards against), the image would differ visibly.

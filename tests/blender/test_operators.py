@@ -135,6 +135,6 @@ def test_vitrail_module_in_blender_has_the_same_api(addon):
     """The console's ``import vitrail`` is the library itself (same objects, same functions)."""
     import vitrail
 
-    for name in ("load", "relight", "recover_banded", "recover_sparse", "learn_dictionary", "convert_colorspace",
+    for name in ("load", "relight", "recover_banded", "recover_sparse", "learn_dictionary", "convert_color_space",
                  "Ltm", "BandGeometry", "ColorConfig"):
         assert hasattr(vitrail, name), name

@@ -3,7 +3,7 @@
 A simulated slab (vitrail.simulate) is photographed: observations written as EXR files (and, in a
 second capture, as 16-bit sRGB PNG exposure brackets), illuminations as 16-bit sRGB PNGs. The CLI
 runs as a subprocess: `vitrail manifest init`, `manifest check`, `recover --manifest` (in memory and
-tiled), `relight --colorspace --preview`; the recovered LTM's SNR is checked against the truth."""
+tiled), `relight --color-space --preview`; the recovered LTM's SNR is checked against the truth."""
 from __future__ import annotations
 
 import os
@@ -42,7 +42,7 @@ def in_process(capsys, *argv):
 
 def srgb(linear):
     rgb = np.repeat(linear, 3, axis=2) if linear.shape[2] == 1 else linear
-    enc = vitrail.convert_colorspace(np.ascontiguousarray(rgb, np.float32), "Linear Rec.709", "sRGB")
+    enc = vitrail.convert_color_space(np.ascontiguousarray(rgb, np.float32), "Linear Rec.709", "sRGB")
     return enc[:, :, :1] if linear.shape[2] == 1 else enc
 
 
@@ -90,8 +90,8 @@ def test_new_user_recovers_from_a_folder(shoot, tmp_path):
                     "--colorspace", "ACEScg", "--preview", tmp_path / "y.png")
     assert r.returncode == 0, r.stderr
     light = vitrail.read_image(d / "light_003.png")
-    light = vitrail.convert_colorspace(np.repeat(light, 3, axis=2), "sRGB", "Linear Rec.709")[:, :, :1]
-    expect = vitrail.convert_colorspace(ltm.relight(np.ascontiguousarray(light)), "Linear Rec.709", "ACEScg")
+    light = vitrail.convert_color_space(np.repeat(light, 3, axis=2), "sRGB", "Linear Rec.709")[:, :, :1]
+    expect = vitrail.convert_color_space(ltm.relight(np.ascontiguousarray(light)), "Linear Rec.709", "ACEScg")
     np.testing.assert_allclose(vitrail.read_image(tmp_path / "y.exr"), expect, rtol=1e-4, atol=1e-6)
     assert vitrail.image_info(tmp_path / "y.exr")["color_space"] == "ACEScg"
     preview = vitrail.read_image(tmp_path / "y.png")
@@ -108,7 +108,7 @@ def test_working_space_is_recorded_and_applied(shoot, tmp_path, capsys):
     assert r.returncode == 0 and r.stdout == "", r.stderr
     assert vitrail.inspect(str(tmp_path / "w.exr"))["color_space"] == "Linear Rec.2020"
     # Observations converted by the Rec.709 -> Rec.2020 matrix M: the recovered T is M T (per window cell).
-    M = vitrail.convert_colorspace(np.eye(3, dtype=np.float32), "Linear Rec.709", "Linear Rec.2020").T
+    M = vitrail.convert_color_space(np.eye(3, dtype=np.float32), "Linear Rec.709", "Linear Rec.2020").T
     expect = np.einsum("rc,yxcij->yxrij", M, truth.band())
     assert band_snr(expect, vitrail.load(str(tmp_path / "w.exr")).band()) > 25
     # The tiled, out-of-core path records the same working space.

@@ -1,4 +1,4 @@
-"""Colour management: ocio_configs/vitrail.ocio and vitrail.ColorConfig / convert_colorspace / to_display.
+"""Colour management: ocio_configs/vitrail.ocio and vitrail.ColorConfig / convert_color_space / to_display.
 
 Oracles: the published matrices, a numpy derivation from primaries (independent of the config's
 generator), the IEC 61966-2-1 and ACEScct formulas, ``ociocheck`` on the config and
@@ -131,7 +131,7 @@ def test_rec709_to_xyz_is_the_published_matrix(cfg):
     m = matrix_of(cfg, "Linear Rec.709", "Linear CIE-XYZ D65")
     np.testing.assert_allclose(m, known, atol=1e-6)
     # Luminance of Rec.709 white is 1.
-    y = vitrail.convert_colorspace([1.0, 1.0, 1.0], "Linear Rec.709", "Linear CIE-XYZ D65", config=cfg)[1]
+    y = vitrail.convert_color_space([1.0, 1.0, 1.0], "Linear Rec.709", "Linear CIE-XYZ D65", config=cfg)[1]
     assert abs(y - 1.0) <= 1e-6
 
 
@@ -160,8 +160,8 @@ def test_linear_spaces_match_a_derivation_from_primaries(cfg, space):
     ("Log3G10 REDWideGamutRGB", 1e-5)])
 def test_round_trip_through_space_is_exact(cfg, rng, space, tol):
     x = rng.uniform(0.0, 4.0, size=(64, 64, 3)).astype(np.float32)
-    there = vitrail.convert_colorspace(x, "Linear Rec.709", space, config=cfg)
-    back = vitrail.convert_colorspace(there, space, "Linear Rec.709", config=cfg)
+    there = vitrail.convert_color_space(x, "Linear Rec.709", space, config=cfg)
+    back = vitrail.convert_color_space(there, space, "Linear Rec.709", config=cfg)
     assert back.dtype == np.float32 and back.shape == x.shape
     assert rel_err(back, x) <= tol
 
@@ -199,7 +199,7 @@ def test_acescct_is_the_specification(cfg):
 def test_white_stays_white(cfg, space):
     # Bradford adaptation maps white onto white: RGB (1,1,1) stays (1,1,1) in every RGB space,
     # including the ACES ones whose white (x 0.32168, y 0.33767) is not D65.
-    np.testing.assert_allclose(vitrail.convert_colorspace([1, 1, 1], "Linear Rec.709", space, config=cfg),
+    np.testing.assert_allclose(vitrail.convert_color_space([1, 1, 1], "Linear Rec.709", space, config=cfg),
                                [1, 1, 1], atol=1e-6)
 
 
@@ -273,13 +273,13 @@ def test_unknown_space_lists_the_available_ones(cfg):
     with pytest.raises(ValueError, match=r"unknown colour space 'Linear Rec\.710'.*available:.*'ACEScg'"):
         cfg.processor("Linear Rec.710", "ACEScg")
     with pytest.raises(ValueError, match="'sRGB'"):
-        vitrail.convert_colorspace(np.zeros((2, 2, 3)), "Linear Rec.709", "srgb-ish", config=cfg)
+        vitrail.convert_color_space(np.zeros((2, 2, 3)), "Linear Rec.709", "srgb-ish", config=cfg)
     with pytest.raises(ValueError, match=r"unknown display 'Cinema'.*'Display P3'"):
         vitrail.to_display(np.zeros((1, 1, 3)), display="Cinema", config=cfg)
     with pytest.raises(ValueError, match=r"unknown view 'AgX'.*'Standard'"):
         vitrail.to_display(np.zeros((1, 1, 3)), view="AgX", config=cfg)
     with pytest.raises(TypeError, match="ColorConfig"):
-        vitrail.convert_colorspace(np.zeros(3), "sRGB", "ACEScg", config="vitrail.ocio")
+        vitrail.convert_color_space(np.zeros(3), "sRGB", "ACEScg", config="vitrail.ocio")
 
 
 def test_unreadable_config_is_oserror_and_invalid_is_format_error(tmp_path):
@@ -309,7 +309,7 @@ def test_default_config_follows_vitrail_ocio_then_ocio(tmp_path, monkeypatch):
     assert vitrail.ColorConfig().path == str(copy)
     monkeypatch.setenv("VITRAIL_OCIO", str(tmp_path / "nowhere.ocio"))
     with pytest.raises(OSError, match="VITRAIL_OCIO"):
-        vitrail.convert_colorspace(np.zeros(3), "sRGB", "ACEScg")
+        vitrail.convert_color_space(np.zeros(3), "sRGB", "ACEScg")
 
 
 # --- OpenColorIO's own tool as an oracle ---------------------------------------------------
@@ -349,3 +349,16 @@ def test_matches_ocioconvert(tmp_path, rng, cfg, src, dst):
     ours = cfg.convert(img, src, dst)
     # ocioconvert uses OCIO's default optimisation (fast pow/log approximations); we are lossless.
     assert rel_err(ours, theirs) <= 1e-5
+
+
+def test_the_old_spellings_still_work_with_a_deprecation_warning(tmp_path):
+    """One spelling, color_space; code written against colorspace keeps working, warned."""
+    x = np.array([[[0.2, 0.5, 0.8]]], np.float32)
+    with pytest.warns(DeprecationWarning, match="convert_color_space"):
+        old = vitrail.convert_colorspace(x, "Linear Rec.709", "ACEScg")
+    np.testing.assert_array_equal(old, vitrail.convert_color_space(x, "Linear Rec.709", "ACEScg"))
+    with pytest.warns(DeprecationWarning, match="color_space"):
+        vitrail.write_image(str(tmp_path / "a.exr"), x, colorspace="ACEScg")
+    assert vitrail.image_info(str(tmp_path / "a.exr"))["color_space"] == "ACEScg"
+    with pytest.raises(TypeError):
+        vitrail.write_image(str(tmp_path / "b.exr"), x, colorspace="ACEScg", color_space="ACEScg")

@@ -39,7 +39,7 @@ def test_iinfo_agrees_with_image_info(tmp_path):
         pytest.skip("iinfo not installed")
     img = rng.random((7, 9, 4), dtype=np.float32)
     path = tmp_path / "t.exr"
-    vitrail.write_image(path, img, pixel_type="half", tile=4, colorspace="ACEScg")
+    vitrail.write_image(path, img, pixel_type="half", tile=4, color_space="ACEScg")
     text = subprocess.run(["iinfo", "-v", str(path)], capture_output=True, text=True, check=True).stdout
     assert "9 x    7, 4 channel, half openexr" in text and "tile size: 4 x 4" in text
     info = vitrail.image_info(path)
@@ -92,7 +92,7 @@ def test_errors_name_the_file(tmp_path):
 def test_preview_is_ocio_display_view_quantised(tmp_path):
     img = (rng.random((8, 10, 3), dtype=np.float32) * 3).astype(np.float32)
     for view in ["Standard", "ACES 1.0 SDR-video"]:
-        vitrail.write_preview(img, tmp_path / "p.png", colorspace="ACEScg", display="sRGB", view=view)
+        vitrail.write_preview(img, tmp_path / "p.png", color_space="ACEScg", display="sRGB", view=view)
         expect = vitrail.to_display(img, src="ACEScg", display="sRGB", view=view)
         got = vitrail.read_image(tmp_path / "p.png")
         np.testing.assert_array_equal(_codes(got), np.round(expect * 255))
@@ -144,8 +144,8 @@ def test_merge_brackets_linearises_srgb_through_ocio():
     truth = (rng.random((6, 7, 3)) * 1.5).astype(np.float32)
     stops = [-1, 0, 1]
     shots = _bracket(truth, stops)
-    encoded = [vitrail.convert_colorspace(s, "Linear Rec.709", "sRGB") for s in shots]
-    merged, _ = vitrail.merge_brackets(encoded, [2.0 ** s for s in stops], colorspace="sRGB")
+    encoded = [vitrail.convert_color_space(s, "Linear Rec.709", "sRGB") for s in shots]
+    merged, _ = vitrail.merge_brackets(encoded, [2.0 ** s for s in stops], color_space="sRGB")
     unsat = truth.max(axis=2) * 0.5 < 0.98 ** 2.2  # the shortest exposure is below the threshold in codes
     np.testing.assert_allclose(merged[unsat], truth[unsat], rtol=2e-4, atol=1e-6)
     with pytest.raises(ValueError, match="exposure"):

@@ -1,5 +1,5 @@
 """Capture manifests (vitrail.load_manifest / init_manifest, TOML and JSON) and their file-backed stack
-sources. Oracles: OCIO's own processors (vitrail.convert_colorspace), the IEC sRGB curve, crops of whole
+sources. Oracles: OCIO's own processors (vitrail.convert_color_space), the IEC sRGB curve, crops of whole
 reads, and the same capture described in TOML and in JSON."""
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ P = 4
 def _srgb_encode(linear):
     """Linear grey or RGB to sRGB codes through OCIO (grey as R = G = B)."""
     rgb = np.repeat(linear, 3, axis=2) if linear.shape[2] == 1 else linear
-    enc = vitrail.convert_colorspace(np.ascontiguousarray(rgb, np.float32), "Linear Rec.709", "sRGB")
+    enc = vitrail.convert_color_space(np.ascontiguousarray(rgb, np.float32), "Linear Rec.709", "sRGB")
     return enc[:, :, :1] if linear.shape[2] == 1 else enc
 
 
@@ -88,11 +88,11 @@ def test_frames_are_converted_into_the_working_space_by_ocio(capture):
     m = vitrail.load_manifest(d / "capture.toml")
     Y, L = m.read_stacks(threads=2)
     # EXR (scene-linear Rec.709 by the file rules) -> ACEScg: OCIO's own processor is the oracle.
-    np.testing.assert_allclose(Y[0], vitrail.convert_colorspace(obs[0], "Linear Rec.709", "ACEScg"), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(Y[0], vitrail.convert_color_space(obs[0], "Linear Rec.709", "ACEScg"), rtol=1e-6, atol=1e-7)
     # Divided by its exposure (2 s).
-    np.testing.assert_allclose(Y[1], vitrail.convert_colorspace(obs[1], "Linear Rec.709", "ACEScg") / 2, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(Y[1], vitrail.convert_color_space(obs[1], "Linear Rec.709", "ACEScg") / 2, rtol=1e-6, atol=1e-7)
     # The bracket merged back to the linear values (16-bit codes), in ACEScg.
-    np.testing.assert_allclose(Y[2], vitrail.convert_colorspace(obs[2], "Linear Rec.709", "ACEScg"), rtol=2e-4, atol=2e-5)
+    np.testing.assert_allclose(Y[2], vitrail.convert_color_space(obs[2], "Linear Rec.709", "ACEScg"), rtol=2e-4, atol=2e-5)
     # Grey sRGB PNG: decoded (IEC curve, to OCIO's toe accuracy of 1e-5 and 16-bit codes) and grey stays grey.
     codes = vitrail.read_image(d / "light_0.png")
     iec = np.where(codes <= 0.04045, codes / 12.92, ((codes + 0.055) / 1.055) ** 2.4)
@@ -181,5 +181,5 @@ def test_conversion_matches_ocioconvert(capture, tmp_path):
     m = vitrail.load_manifest(d / "capture.toml")
     np.testing.assert_allclose(m.observations.read(0), vitrail.read_image(tmp_path / "o.exr"), rtol=1e-6, atol=1e-7)
     # And the round trip through the working space is exact to float tolerance.
-    back = vitrail.convert_colorspace(m.observations.read(0), "ACEScg", "Linear Rec.709")
+    back = vitrail.convert_color_space(m.observations.read(0), "ACEScg", "Linear Rec.709")
     np.testing.assert_allclose(back, obs[0], rtol=1e-6, atol=1e-7)

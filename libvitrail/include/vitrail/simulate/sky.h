@@ -39,8 +39,11 @@
 ///
 /// Such ensembles are ill-conditioned the way real ones are: the scene behind the window barely
 /// changes, so each window's Gram \f$ L_n L_n^\top \f$ is dominated by one direction (the
-/// frame's brightness); `windowConditionNumbers` measures that per channel (1e4–1e8 for the
-/// bundled HDRIs), and `channelContrast` is a knob on it per channel.
+/// frame's brightness); `windowConditionNumbers` measures that per channel, and
+/// `channelContrast` is a knob on it per channel. How ill depends on the window and the frames:
+/// for the bundled HDRIs, 1e4–1e10 in 5 x 5 windows over a day (tests/python/test_natural_light.py
+/// asserts that range) and 8e8–1e11 in 9 x 9 windows over 138 frames (median per channel,
+/// bench/bench_recovery_choices.py, bench/results/recovery_choices.json).
 #pragma once
 
 #include <array>
