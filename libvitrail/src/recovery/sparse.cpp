@@ -131,11 +131,9 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     if (const auto* v = std::get_if<std::int64_t>(&it->second); v && *v >= 1 && *v <= dict.window())
       supportCells = int(*v * *v);
   // Below that, translations only add freedom the data cannot pin down: Auto then fits the
-  // centre window alone (measured: 48² slab, P = 25: 25.8 dB centre, 21.8 dB averaged over
-  // the 9 translations, 19.2 dB joint).
+  // centre window alone (bench/bench_recovery_choices.py measures every mode).
   // "The data" are the directions of light they resolve, not the frame count: natural light's
-  // frames repeat one scene (measured under real-HDRI skies, P = 105 but ~20 resolved: centre
-  // 34.4 dB relit line, joint 32.5, averaged 32.8).
+  // frames repeat one scene (P = 105 sky frames resolve ~20 directions).
   const int resolved = opt.shiftMode == ShiftMode::Auto && opt.shift > 0 ? std::min(P, resolvedDirections(light, g)) : P;
   const bool centreOnly = opt.shiftMode == ShiftMode::Auto && resolved <= supportCells;
   const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode

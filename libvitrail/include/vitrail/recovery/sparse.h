@@ -9,19 +9,18 @@
 ///  - eq. (11), surface irregularities, `shift` = δ > 0: the same solve for every translated
 ///    window \f$ W_n^r \f$, r ∈ [−δ, δ]², and \f$ T[n,:] = \frac{1}{R} \sum_r t_n^r \f$ (R = (2δ+1)²)
 ///    — or, `ShiftMode::Joint`, one solve over all atoms at all translations at once. The
-///    joint cone (R K atoms) represents the glass far better (measured on simulated slabs at
-///    P = 105, 1% noise, K = 256: 41.8 dB joint, 26.6 dB averaged, 31.9 dB without shifts, eq. (7)
-///    40.8 dB) but only data that out-number the material's support can choose among its atoms
-///    (48² slab, support 6×6: P = 25: 19.2 dB joint vs 24.0 averaged; P = 35: 30.3 vs ~23;
-///    P = 45: 36.1 vs 23.5). `ShiftMode::Auto` (default) therefore takes Joint when P exceeds
-///    the support's cells v² (the dictionary's `support` provenance; ν/2 if absent); below
-///    that it fits the centre window alone, because there the translations only add freedom
-///    the data cannot pin down (P = 25: 25.8 dB centre vs 21.8 averaged). The Appendix's
-///    average stays available as `ShiftMode::Average`;
+///    joint cone (R K atoms) can represent the glass better, but only data that out-number the
+///    material's support can choose among its atoms. `ShiftMode::Auto` (default) therefore takes
+///    Joint when P exceeds the support's cells v² (the dictionary's `support` provenance; ν/2
+///    if absent); below that it fits the centre window alone, because there the translations
+///    only add freedom the data cannot pin down. The figures for each mode (SNR of T by P) are
+///    bench/bench_recovery_choices.py's (bench/results/recovery_choices.json; on its 48² slab
+///    the average matches or beats Auto at every P measured, docs/decisions.md). The
+///    Appendix's average stays available as `ShiftMode::Average`;
 ///    "P" there is the number of directions of light the data resolve (eigenvalues of the window
 ///    Grams above a 1% noise floor, metadata `resolved_frames`): min(P, ν) for controlled
 ///    patterns, far fewer under natural light (~20 of 105 sky frames), where Auto therefore fits
-///    the centre window (measured: relit line 34.4 dB centre, 32.5 joint, 32.8 averaged);
+///    the centre window;
 ///  - eq. (12), `coupled`: under spectrally uniform natural light each output channel reads
 ///    all three light channels, \f$ \tau_n = [\alpha_{n1} D\ \alpha_{n2} D\ \alpha_{n3} D] \f$ over
 ///    the stacked window \f$ L_n^{rgb} \f$, each block ≥ 0 with its own l1 cap.
