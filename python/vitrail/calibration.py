@@ -292,6 +292,28 @@ def _decode(frames: np.ndarray, layout: _Layout) -> Dict[str, np.ndarray]:
                 phase_misfit=phase_misfit)
 
 
+class _StackRows:
+    """A (Q, H, W, C) stack source (``frames``, ``size`` (W, H), ``channels``, ``read(frame, x, y,
+    w, h)``: a FileStackSource, a manifest's calibration_frames()) seen as rows to read on demand,
+    so that calibration holds one row block of every frame at a time, not the whole stack."""
+
+    def __init__(self, source):
+        self.source = source
+        W, H = (int(v) for v in source.size)
+        self.shape = (int(source.frames), H, W, int(source.channels))
+        self.ndim, self.dtype = 4, np.dtype(np.float32)
+
+    def rows(self, r0: int, r1: int) -> np.ndarray:
+        W = self.shape[2]
+        return np.stack([np.asarray(self.source.read(q, 0, r0, W, r1 - r0), np.float32)
+                         for q in range(self.shape[0])])
+
+
+def _rows(Y, r0: int, r1: int) -> np.ndarray:
+    """Rows [r0, r1) of every frame of Y (an array or _StackRows), float32 (Q, r1 - r0, W, C)."""
+    return Y.rows(r0, r1) if isinstance(Y, _StackRows) else np.asarray(Y[:, r0:r1], np.float32)
+
+
 def _blocks(H: int, per_row: int):
     rows = max(1, _BLOCK_ELEMENTS // max(1, per_row))
     for r0 in range(0, H, rows):
@@ -621,9 +643,12 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
 
     Parameters
     ----------
-    observed : array (Q, H_c, W_c, C)
+    observed : array (Q, H_c, W_c, C), or a stack source
         Scene-linear camera images of the Q frames (any C; the channels are combined weighted
-        by each pixel's white - black, so coloured glass decodes as well as clear).
+        by each pixel's white - black, so coloured glass decodes as well as clear). A stack
+        source (``frames``, ``size``, ``channels``, ``read(frame, x, y, w, h)``, e.g. a capture
+        manifest's ``calibration_frames()``) is read a block of rows at a time, twice: memory
+        stays at one block of every frame (16 MB) whatever the camera.
     patterns : array (Q, H_l, W_l, 1)
         The frames shown: ``calibration_patterns(light_size, period=..., steps=...)`` for some
         period and steps, which are read from the array.
@@ -661,7 +686,12 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
     layout = _match_patterns(patterns)
     names = layout.names
     Q = len(names)
-    Y = np.asarray(observed) if not isinstance(observed, np.ndarray) else observed
+    if isinstance(observed, np.ndarray):
+        Y = observed
+    elif all(hasattr(observed, a) for a in ("frames", "size", "channels", "read")):
+        Y = _StackRows(observed)  # a stack source: read row block by row block, never whole
+    else:
+        Y = np.asarray(observed)
     if Y.ndim != 4:
         raise ValueError(f"observed must be (Q, H_c, W_c, C), got shape {Y.shape}")
     if Y.shape[0] != Q:
@@ -677,19 +707,21 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
     # Pass 1: non-finite values, the stack's maximum, and a pixel sample for the global checks.
     nonfinite = np.zeros(Q)
     top = -np.inf
+    idx = np.unique(np.linspace(0, Hc * Wc - 1, min(Hc * Wc, _SAMPLE_PIXELS)).astype(np.int64))
+    pieces = []
     for r0, r1 in _blocks(Hc, Wc * Q * C):
-        blk = np.asarray(Y[:, r0:r1], np.float32)
+        blk = _rows(Y, r0, r1)
         fin = np.isfinite(blk)
         nonfinite += (~fin.all(axis=3)).sum(axis=(1, 2))
         if fin.any():
             top = max(top, float(blk[fin].max()))
+        mine = idx[(idx >= r0 * Wc) & (idx < r1 * Wc)] - r0 * Wc
+        pieces.append(blk.reshape(Q, -1, C)[:, mine])
         report(0.2 * r1 / Hc)
     if nonfinite.any():
         bad = [(names[q], nonfinite[q] / (Hc * Wc)) for q in range(Q) if nonfinite[q]]
         raise ValueError(f"calibrate: NaN or inf in frames {_list_frames(bad)}")
-    flat = Y.reshape(Q, Hc * Wc, C)
-    idx = np.unique(np.linspace(0, Hc * Wc - 1, min(Hc * Wc, _SAMPLE_PIXELS)).astype(np.int64))
-    sample = np.asarray(flat[:, idx], np.float32)
+    sample = np.concatenate(pieces, axis=1)
     if saturation is None:
         at_top = np.any(sample >= top - 1e-6 * abs(top), axis=2)  # (Q, n)
         level = top if top > 0 and at_top.mean(axis=1).max() >= 0.01 else None
@@ -703,7 +735,7 @@ def calibrate(observed, patterns, *, window: Optional[int] = None, min_contrast:
     lit = np.zeros((Hc, Wc), bool)
     saturated = np.zeros((Hc, Wc), bool)
     for r0, r1 in _blocks(Hc, Wc * Q * C):
-        blk = np.asarray(Y[:, r0:r1], np.float32).reshape(Q, -1, C)
+        blk = _rows(Y, r0, r1).reshape(Q, -1, C)
         dec = _decode(blk, layout)
         con = dec["contrast"]
         ok = (con >= min_contrast * ref) & (con >= 6 * math.sqrt(2) * noise)

@@ -19,6 +19,18 @@ from test_calibration import CAMERA, LIGHT, simulate, true_homography  # noqa: E
 from vitrail.cli import main  # noqa: E402
 
 
+class _Counting:
+    """A stack source that records the height of every region read."""
+
+    def __init__(self, source, reads):
+        self.source, self.reads = source, reads
+        self.frames, self.size, self.channels = source.frames, source.size, source.channels
+
+    def read(self, frame, x, y, width, height):
+        self.reads.append(height)
+        return self.source.read(frame, x, y, width, height)
+
+
 def run(capsys, *argv):
     code = main([str(a) for a in argv])
     out = capsys.readouterr()
@@ -69,7 +81,7 @@ def capture_folder(tmp_path_factory):
     return root, glass, g, truth, L, Y
 
 
-def test_manifest_calibration_then_recovery(capture_folder, capsys, tmp_path):
+def test_manifest_calibration_then_recovery(capture_folder, capsys, tmp_path, monkeypatch):
     root, glass, g, truth, L, Y = capture_folder
     manifest = root / "capture.toml"
     m = vitrail.load_manifest(manifest)
@@ -83,6 +95,18 @@ def test_manifest_calibration_then_recovery(capture_folder, capsys, tmp_path):
     # Recovery before calibration says what to do.
     code, _, err = run(capsys, "recover", "--manifest", manifest, "-o", tmp_path / "early.exr", "-q")
     assert code == 2 and "vitrail calibrate --manifest" in err and not (tmp_path / "early.exr").exists()
+
+    # The frames as a stack source (read row block by row block) calibrate exactly as in memory.
+    source = m.calibration_frames()
+    assert source.frames == len(vitrail.calibration_frame_names(LIGHT)) and tuple(source.size) == CAMERA
+    patterns = vitrail.calibration_patterns(LIGHT)
+    whole = vitrail.calibrate(source.read_all(), patterns, window=5)
+    reads = []
+    monkeypatch.setattr(vitrail.calibration, "_BLOCK_ELEMENTS", CAMERA[0] * len(patterns) * 3 * 7)  # 7 rows a block
+    streamed = vitrail.calibrate(_Counting(source, reads), patterns, window=5)
+    assert max(reads) == 7 and len(reads) == 2 * len(patterns) * -(-CAMERA[1] // 7)  # 2 passes
+    np.testing.assert_array_equal(streamed.map, whole.map)
+    np.testing.assert_array_equal(streamed.confidence, whole.confidence)
 
     code, out, err = run(capsys, "calibrate", "--manifest", manifest)
     assert code == 0, err

@@ -104,9 +104,10 @@ def run(args) -> int:
         observed = load_stack(args.observations, "calibration photographs", None, "")
         light, period, window, out, manifest = size(args.light), args.period, args.window, args.out, None
     patterns = vitrail.calibration_patterns(light, period=period)
-    if len(observed) != len(patterns):
+    frames = observed.frames if hasattr(observed, "frames") else len(observed)
+    if frames != len(patterns):
         names = vitrail.calibration_frame_names(light, period=period)
-        raise CliError(f"{args.manifest or args.observations}: {len(observed)} calibration frame(s), but the "
+        raise CliError(f"{args.manifest or args.observations}: {frames} calibration frame(s), but the "
                        f"patterns for a {light[0]}x{light[1]} light plane (period {period or 'default'}) are "
                        f"{len(patterns)}: {', '.join(names)}", EXIT_USAGE)
     saturation = args.saturation
@@ -156,7 +157,5 @@ def _observed_from_manifest(args):
         source = m.calibration_frames()
     except (vitrail.Error, OSError) as exc:
         raise CliError(f"{args.manifest}: {exc}", EXIT_FAILURE) from None
-    with Progress("read frames", not args.quiet) as bar:
-        observed = source.read_all(progress=bar)
-    return observed, light, period, window, out, m
+    return source, light, period, window, out, m  # calibrate reads it row block by row block
 
