@@ -1,4 +1,4 @@
-"""Camera-to-light calibration from structured light (issue 16): where each camera pixel looks.
+"""Camera-to-light calibration from structured light: where each camera pixel looks (docs/method.md, "Calibration").
 
 Show :func:`calibration_patterns` on the light plane, photograph each frame, and
 :func:`calibrate` decodes every camera pixel's light-plane position through the glass's blur and
