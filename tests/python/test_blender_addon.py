@@ -2,7 +2,9 @@
 
 bpy keeps global state (registered classes, handlers, data) for the life of the process, so
 every tests/blender/test_*.py module runs in its own ``python -m pytest`` subprocess. Skipped
-when bpy (Blender 5.0.1 as a Python module) is not installed.
+when bpy (Blender 5.0.1 as a Python module) is not installed. Under CI (the CI environment
+variable set, as .ci/run's caller does) an inner skip fails the module: there, nothing may
+silently stop running.
 """
 from __future__ import annotations
 
@@ -30,3 +32,10 @@ def test_blender_module(module):
                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
     lines = [l for l in proc.stdout.splitlines() if not l.startswith("Fra:")]
     assert proc.returncode == 0, f"tests/blender/{module} failed:\n" + "\n".join(lines[-150:])
+    # -ra lists every inner skip; under CI, where everything the suite needs is installed, a skip
+    # is a test that silently stopped running: fail on it (locally it is only reported).
+    skipped = [l for l in lines if l.startswith("SKIPPED")]
+    if skipped and os.environ.get("CI"):
+        pytest.fail(f"tests/blender/{module} skipped tests under CI:\n" + "\n".join(skipped))
+    for line in skipped:
+        print(f"tests/blender/{module}: {line}")
