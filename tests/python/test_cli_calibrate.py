@@ -120,8 +120,6 @@ def test_manifest_calibration_then_recovery(capture_folder, capsys, tmp_path, mo
     assert not m.calibration["pending"]
     got = m.geometry
     assert got.map_kind == "homography" and got.window == 5
-    H = np.asarray(got.homography)
-    H /= H[2, 2]
     # The calibrated map lands within a few hundredths of a light pixel of the truth.
     ok = np.isfinite(truth[..., 0])
     err_px = np.linalg.norm(got.light_positions()[ok] - truth[ok], axis=-1)

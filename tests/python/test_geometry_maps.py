@@ -204,7 +204,7 @@ def test_exr_tools_read_the_map(tmp_path, make_ltm, rng):
 
 
 def acquisition(g, rng, P, channels=3):
-    truth, band = None, oracles.random_band(g, channels, rng, density=0.7)
+    band = oracles.random_band(g, channels, rng, density=0.7)
     truth = vitrail.Ltm.from_band(band, g)
     wl, hl = g.light_size
     L = rng.standard_normal((P, hl, wl, channels)).astype(np.float32)
@@ -225,7 +225,8 @@ def test_recovery_is_exact_through_the_map_and_tiles_agree(tmp_path, g, rng):
     tiled = vitrail.load(tmp_path / "tiled.exr")
     assert tiled.geometry == g
     np.testing.assert_allclose(tiled.band(), rec, rtol=1e-5, atol=1e-6)
-    assert stats is not None
+    wc, hc = g.camera_size
+    assert stats["tiles"] == -(-wc // 4) * -(-hc // 4)  # really tiled: 4x4 tiles over the camera
 
 
 def test_sparse_recovery_and_tile_geometry(tmp_path, rng):

@@ -172,6 +172,18 @@ json parseDocument(const std::string& path, const std::string& text) {
 /// Reads the JSON tree, collecting problems as "<where>: <what>".
 std::vector<std::string> matching(const fs::path& folder, const std::string& pattern);
 
+/// A 3x3 matrix written as 9 values (row-major) or 3 rows of 3, as the flat list of its values;
+/// any other shape gives a list whose size is not 9.
+json flatMatrix3(const json& h) {
+  if (!h.is_array()) return json::array();
+  if (h.size() != 3 || !h[0].is_array()) return h;
+  json flat = json::array();
+  for (const json& row : h)
+    if (row.is_array() && row.size() == 3)
+      for (const json& v : row) flat.push_back(v);
+  return flat;
+}
+
 class Interpreter {
  public:
   Interpreter(std::string path, fs::path folder, const ColorConfig& config, std::vector<std::string>& problems)
@@ -223,6 +235,17 @@ class Interpreter {
       return std::nullopt;
     }
     return Size2{int(v[0].get<std::int64_t>()), int(v[1].get<std::int64_t>())};
+  }
+
+  /// Every element of `list` as a number into out[0..size), each problem reported as where[i].
+  bool numbers(const json& list, double* out, const std::string& where) {
+    bool ok = true;
+    for (std::size_t i = 0; i < list.size(); ++i) {
+      auto d = number(list[i], detail::concat(where, "[", i, "]"));
+      ok = ok && d.has_value();
+      if (d) out[i] = *d;
+    }
+    return ok;
   }
 
   std::string colorSpace(const json& obj, const char* key, const std::string& where) {
@@ -385,43 +408,21 @@ class Interpreter {
         }
         if (g.contains("affine")) {
           const json& a = g["affine"];
-          if (!a.is_array() || a.size() != 6) {
+          Affine2 af;
+          if (!a.is_array() || a.size() != 6)
             bad("geometry.affine", "expected [a, b, c, d, e, f] (u = a x + b y + c, v = d x + e y + f), got " + a.dump());
-          } else {
-            Affine2 af;
-            bool ok = true;
-            for (int i = 0; i < 6; ++i) {
-              auto d = number(a[i], detail::concat("geometry.affine[", i, "]"));
-              ok = ok && d.has_value();
-              if (d) af.m[i] = *d;
-            }
-            if (ok) m.geometry.affine = af;
-          }
+          else if (numbers(a, af.m.data(), "geometry.affine"))
+            m.geometry.affine = af;
         }
         if (g.contains("homography")) {
-          // 9 numbers row-major, or 3 rows of 3.
           const json& h = g["homography"];
-          json flat = json::array();
-          if (h.is_array() && h.size() == 3 && h[0].is_array()) {
-            for (const json& row : h)
-              if (row.is_array() && row.size() == 3)
-                for (const json& v : row) flat.push_back(v);
-          } else if (h.is_array()) {
-            flat = h;
-          }
-          if (flat.size() != 9) {
+          const json flat = flatMatrix3(h);
+          Homography2 hm;
+          if (flat.size() != 9)
             bad("geometry.homography", "expected 9 numbers (row-major) or 3 rows of 3: u = (h0 x + h1 y + h2) / "
                                        "(h6 x + h7 y + h8), v = (h3 x + h4 y + h5) / (h6 x + h7 y + h8), got " + h.dump());
-          } else {
-            Homography2 hm;
-            bool ok = true;
-            for (int i = 0; i < 9; ++i) {
-              auto d = number(flat[i], detail::concat("geometry.homography[", i, "]"));
-              ok = ok && d.has_value();
-              if (d) hm.m[i] = *d;
-            }
-            if (ok) m.geometry.homography = hm;
-          }
+          else if (numbers(flat, hm.m.data(), "geometry.homography"))
+            m.geometry.homography = hm;
         }
         if (auto f = text(g, "map", "geometry")) {
           if (f->empty()) bad("geometry.map", "empty file name");
@@ -669,14 +670,17 @@ bool readCalibrationResult(const std::string& folder, ManifestGeometry& g, std::
     return true;
   }
   const std::string model = r.value("model", std::string());
-  if (model == "homography" && r.contains("homography") && r["homography"].is_array()) {
+  if (model == "homography") {
+    const json flat = flatMatrix3(r.value("homography", json()));
     Homography2 h;
-    std::size_t i = 0;
-    for (const json& row : r["homography"])
-      for (const json& v : row)
-        if (i < 9 && v.is_number()) h.m[i++] = v.get<double>();
-    if (i != 9) {
-      problems.push_back(manifestPath + ": calibration result '" + json_path.string() + "': 'homography' is not 3x3");
+    bool ok = flat.size() == 9;
+    for (std::size_t i = 0; ok && i < 9; ++i) {
+      ok = flat[i].is_number();
+      if (ok) h.m[i] = flat[i].get<double>();
+    }
+    if (!ok) {
+      problems.push_back(manifestPath + ": calibration result '" + json_path.string() + "': 'homography' is not "
+                         "3x3 numbers");
       return true;
     }
     g.homography = h;

@@ -6,6 +6,7 @@ In order: the options (add_parser), writing the patterns (_write_patterns), meas
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 import numpy as np
@@ -152,7 +153,7 @@ def _observed_from_manifest(args):
     out = args.out or cal["output"]
     if args.out and os.path.abspath(args.out) != os.path.abspath(cal["output"]):
         print(f"vitrail calibrate: note: {args.manifest} reads its calibration from {cal['output']}, "
-              f"not {args.out}", flush=True)
+              f"not {args.out}", file=sys.stderr)
     try:
         source = m.calibration_frames()
     except (vitrail.Error, OSError) as exc:
