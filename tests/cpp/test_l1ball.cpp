@@ -625,6 +625,96 @@ TEST(L1BallFactored, BitIdenticalToFactoredGram) {
   }
 }
 
+TEST(DenseKernels, ProductColumnsBitsDoNotDependOnTheBatch) {
+  // A column formed alone, in a batch, or at another position of a batch: the same bits; and the
+  // product itself agrees with Eigen's to rounding. 70 rows: two full panels and a padded one.
+  std::mt19937 rng(31);
+  std::normal_distribution<double> n01;
+  const int rows = 70, depth = 17, m = 9;
+  MatrixXd A(rows, depth), B(depth, m);
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < depth; ++j) A(i, j) = n01(rng);
+  for (int i = 0; i < depth; ++i)
+    for (int j = 0; j < m; ++j) B(i, j) = n01(rng);
+  dense::RowPanels panels;
+  panels.assign(A.data(), rows, depth, rows);
+  EXPECT_EQ(panels.live, rows);
+  MatrixXd batch(rows, m), alone(rows, 1), reversed(rows, m);
+  dense::productColumns(panels, B.data(), depth, m, batch.data(), rows);
+  const MatrixXd Brev = B.rowwise().reverse();
+  dense::productColumns(panels, Brev.data(), depth, m, reversed.data(), rows);
+  for (int j = 0; j < m; ++j) {
+    dense::productColumns(panels, B.col(j).data(), depth, 1, alone.data(), rows);
+    EXPECT_EQ(VectorXd(batch.col(j)), VectorXd(alone.col(0))) << "column " << j;
+    EXPECT_EQ(VectorXd(batch.col(j)), VectorXd(reversed.col(m - 1 - j))) << "column " << j;
+  }
+  EXPECT_LT((batch - A * B).cwiseAbs().maxCoeff(), 1e-12 * (A.cwiseAbs() * B.cwiseAbs()).maxCoeff());
+  // Zero rows past the watermark are written as zeros; a row set later moves the watermark.
+  A.bottomRows(40).setZero();
+  panels.assign(A.data(), rows, depth, rows);
+  EXPECT_EQ(panels.live, 30);
+  batch.setConstant(7.0);
+  dense::productColumns(panels, B.data(), depth, m, batch.data(), rows);
+  EXPECT_LT((batch - A * B).cwiseAbs().maxCoeff(), 1e-12 * (A.cwiseAbs() * B.cwiseAbs()).maxCoeff());
+  EXPECT_EQ(batch.bottomRows(40).cwiseAbs().maxCoeff(), 0.0);
+  VectorXd row(depth);
+  for (int j = 0; j < depth; ++j) row[j] = n01(rng);
+  panels.setRow(65, row.data());
+  A.row(65) = row.transpose();
+  EXPECT_EQ(panels.live, 66);
+  dense::productColumns(panels, B.data(), depth, m, batch.data(), rows);
+  EXPECT_LT((batch - A * B).cwiseAbs().maxCoeff(), 1e-12 * (A.cwiseAbs() * B.cwiseAbs()).maxCoeff());
+}
+
+TEST(L1BallFactored, ReplaceAtomMatchesAFreshDictionary) {
+  // A working set grows by replacing zero atoms: the solver keeps its window and cached columns,
+  // and must then solve the problem of the new dictionary (same optimum as a fresh solver, to
+  // rounding), in both the per-channel and the coupled (3 groups) forms.
+  std::mt19937 rng(32);
+  std::uniform_real_distribution<double> u01;
+  for (int groups : {1, 3}) {
+    const int Kd = 48, nu = 16, P = 30;
+    MatrixXd full(Kd, nu), L(groups * nu, P);
+    for (int i = 0; i < Kd; ++i)
+      for (int j = 0; j < nu; ++j) full(i, j) = u01(rng) * (u01(rng) < 0.5);
+    for (int i = 0; i < groups * nu; ++i)
+      for (int j = 0; j < P; ++j) L(i, j) = u01(rng);
+    const MatrixXd G = L * L.transpose();
+    MatrixXd partial = full;
+    partial.bottomRows(Kd / 2).setZero();
+    L1BallSolver grown;
+    grown.setDictionary(partial, groups).computeWindow(G);
+    auto qOf = [&](const MatrixXd& D, const VectorXd& y) {
+      VectorXd q(groups * Kd);
+      for (int c = 0; c < groups; ++c) q.segment(c * Kd, Kd) = D * (L.middleRows(c * nu, nu) * y);
+      return q;
+    };
+    VectorXd y(P);
+    for (int j = 0; j < P; ++j) y[j] = u01(rng);
+    VectorXd a = VectorXd::Zero(groups * Kd);
+    ASSERT_EQ(grown.solve(qOf(partial, y), caps(groups, 2.0), a), SolverInfo::Success);  // fills the cache
+    for (int k = Kd / 2; k < Kd; ++k) {
+      const VectorXd atom = full.row(k).transpose();
+      grown.replaceAtom(k, atom.data());
+    }
+    EXPECT_THROW(grown.replaceAtom(Kd, full.row(0).data()), InvalidArgument);
+    L1BallSolver fresh;
+    fresh.setDictionary(full, groups).computeWindow(G);
+    const MatrixXd Q = L1BallSolver::factoredGram(full, G, groups);
+    for (int t = 0; t < 6; ++t) {
+      for (int j = 0; j < P; ++j) y[j] = u01(rng);
+      const VectorXd q = qOf(full, y), m = caps(groups, 0.5 + t);
+      VectorXd b = VectorXd::Zero(groups * Kd), c = VectorXd::Zero(groups * Kd);
+      ASSERT_EQ(grown.solve(q, m, b, t > 0), SolverInfo::Success) << "groups " << groups << " trial " << t;
+      ASSERT_EQ(fresh.solve(q, m, c), SolverInfo::Success);
+      const double fb = objective(Q, q, b), fc = objective(Q, q, c);
+      EXPECT_NEAR(fb, fc, 1e-9 * std::max(1.0, std::abs(fc))) << "groups " << groups << " trial " << t;
+      EXPECT_LE(grown.kktViolation(), 1e-10);
+      a = b;
+    }
+  }
+}
+
 TEST(L1BallFactored, SmallCacheStillExact) {
   // A cache barely above the support forces evictions between solves: still the same bits.
   std::mt19937 rng(23);

@@ -32,15 +32,20 @@ constexpr double kDependent = 1e-13;
 constexpr double kBinding = 1e-10;
 constexpr double kTiny = 1e-300;
 
-// Column k of the factored Q = (I ⊗ D) G (I ⊗ D)ᵀ: w = G[:, block c(k)] D_kᵀ, then
-// Q[(b, i), k] = D_i · w_b. Shared by the solver and factoredGram so that both give the same bits.
-void factoredColumn(const Eigen::MatrixXd& dictT, const Eigen::MatrixXd& window, int groups, int k, double* out,
-                    Eigen::VectorXd& w) {
-  const Eigen::Index nu = dictT.rows(), atoms = dictT.cols();
-  const Eigen::Index c = k / atoms, a = k % atoms;
-  w.noalias() = window.middleCols(c * nu, nu) * dictT.col(a);
+// Columns ks[0..n) of the factored Q = (I ⊗ D) G (I ⊗ D)ᵀ into out (K × n, leading dimension
+// ldo): w_j = G[:, block c(k_j)] D_{a_j}ᵀ, then Q[(b, ·), k_j] = D w_{j,b}, the second product for all
+// n columns at once (D, K_d × ν, is the large operand: read once per batch, not per column).
+// productColumns makes each column's bits independent of the batch, so the solver's cache and
+// factoredGram agree bit for bit however the columns were grouped. w: (groups ν) × ≥ n scratch.
+void factoredColumns(const dense::RowPanels& dict, const Eigen::MatrixXd& dictT, const Eigen::MatrixXd& window,
+                     int groups, const int* ks, int n, double* out, Eigen::Index ldo, Eigen::MatrixXd& w) {
+  const Eigen::Index nu = dictT.rows(), atoms = dictT.cols(), gn = Eigen::Index(groups) * nu;
+  for (int j = 0; j < n; ++j) {
+    const Eigen::Index c = ks[j] / atoms, a = ks[j] % atoms;
+    w.col(j).noalias() = window.middleCols(c * nu, nu) * dictT.col(a);
+  }
   for (Eigen::Index b = 0; b < groups; ++b)
-    Eigen::Map<Eigen::VectorXd>(out + b * atoms, atoms).noalias() = dictT.transpose() * w.segment(b * nu, nu);
+    dense::productColumns(dict, w.data() + b * nu, gn, n, out + b * atoms, ldo);
 }
 
 }  // namespace
@@ -82,13 +87,14 @@ void L1BallSolver::allocate() {
   for (Eigen::VectorXd* v : {&fx_, &fQx_, &fy_, &fQy_, &fz_, &fQz_, &fgrad_, &fkeep_, &sortBuf_}) v->resize(K);
   n_ = 0;
   if (factored_) {
-    const int want = cacheColumnsOpt_ > 0 ? cacheColumnsOpt_ : std::min(K, 128);
-    cacheCols_ = std::min(K, std::max(want, cap_ + 8));
+    const int want = cacheColumnsOpt_ > 0 ? cacheColumnsOpt_ : std::min(K, 256);
+    cacheCols_ = std::min(K, std::max(want, cap_ + 8 + kColumnBatch));
     cache_.resize(K, cacheCols_);
+    batchOut_.resize(K, kColumnBatch);
+    batchW_.resize(groups_ * nu_, kColumnBatch);
     slotOf_.assign(K, -1);
     slotAtom_.assign(cacheCols_, -1);
     slotStamp_.assign(cacheCols_, 0);
-    wcol_.resize(groups_ * nu_);
     u_.resize(groups_ * nu_);
     v_.resize(groups_ * nu_);
   } else {
@@ -109,6 +115,7 @@ L1BallSolver& L1BallSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gra
   require(gram.rows() % groups == 0, "L1BallSolver::compute: size ", gram.rows(), " is not divisible by groups=",
           groups);
   factored_ = false;
+  dict_ = dense::RowPanels{};
   dictT_.resize(0, 0);
   window_.resize(0, 0);
   gram_ = gram;
@@ -130,6 +137,10 @@ L1BallSolver& L1BallSolver::setDictionary(const Eigen::Ref<const Eigen::MatrixXd
   factored_ = true;
   gram_.resize(0, 0);
   dictT_ = dict.transpose();
+  {
+    const Eigen::MatrixXd d = dict;
+    dict_.assign(d.data(), d.rows(), d.cols(), d.rows());
+  }
   atoms_ = int(dict.rows());
   nu_ = int(dict.cols());
   groups_ = groups;
@@ -151,13 +162,46 @@ L1BallSolver& L1BallSolver::computeWindow(const Eigen::Ref<const Eigen::MatrixXd
           windowGram.rows(), "x", windowGram.cols());
   window_ = windowGram;
   windowSet_ = true;
-  inputFinite_ = dictFinite_ && window_.allFinite();
+  windowFinite_ = window_.allFinite();
+  inputFinite_ = dictFinite_ && windowFinite_;
   for (int s = 0; s < cacheCols_; ++s) {
     if (slotAtom_[s] >= 0) slotOf_[slotAtom_[s]] = -1;
     slotAtom_[s] = -1;
     slotStamp_[s] = 0;
   }
   columnsFormed_ = 0;
+  return *this;
+}
+
+L1BallSolver& L1BallSolver::replaceAtom(int a, const double* values) {
+  require(ready_ && factored_, "L1BallSolver::replaceAtom: call setDictionary() first");
+  require(a >= 0 && a < atoms_, "L1BallSolver::replaceAtom: atom ", a, " is out of range [0, ", atoms_, ")");
+  resetFreeSet();  // between solves: the next solve starts from its own free set
+  nCand_ = 0;
+  auto dk = dictT_.col(a);
+  for (int i = 0; i < nu_; ++i) dk[i] = values[i];
+  dict_.setRow(a, values);
+  if (!dk.allFinite()) dictFinite_ = false;  // stays false until setDictionary
+  for (int b = 0; b < groups_; ++b) {
+    const int k = b * atoms_ + a;
+    if (slotOf_[k] >= 0) slotAtom_[slotOf_[k]] = -1, slotStamp_[slotOf_[k]] = 0, slotOf_[k] = -1;
+  }
+  if (windowSet_) {
+    inputFinite_ = dictFinite_ && windowFinite_;
+    // Q[(b, a), (c, a')] = D_a G_bc D_a'ᵀ = (G_cb D_aᵀ)·D_a' for every cached column (c, a').
+    for (int c = 0; c < groups_; ++c)
+      for (int b = 0; b < groups_; ++b)
+        batchW_.col(c).segment(Eigen::Index(b) * nu_, nu_).noalias() =
+            window_.block(Eigen::Index(c) * nu_, Eigen::Index(b) * nu_, nu_, nu_) * dk;
+    for (int t = 0; t < cacheCols_; ++t) {
+      const int k = slotAtom_[t];
+      if (k < 0) continue;
+      const int c = k / atoms_, ak = k % atoms_;
+      double* col = cache_.data() + std::size_t(t) * K_;
+      for (int b = 0; b < groups_; ++b)
+        col[b * atoms_ + a] = batchW_.col(c).segment(Eigen::Index(b) * nu_, nu_).dot(dictT_.col(ak));
+    }
+  }
   return *this;
 }
 
@@ -168,11 +212,19 @@ Eigen::MatrixXd L1BallSolver::factoredGram(const Eigen::Ref<const Eigen::MatrixX
           "L1BallSolver::factoredGram: window Gram must be ", groups * dict.cols(), " square, got ", windowGram.rows(),
           "x", windowGram.cols());
   const Eigen::MatrixXd dictT = dict.transpose();
+  dense::RowPanels D;
+  const Eigen::MatrixXd dictCopy = dict;
+  D.assign(dictCopy.data(), dictCopy.rows(), dictCopy.cols(), dictCopy.rows());
   const Eigen::MatrixXd window = windowGram;
-  const Eigen::Index K = groups * dict.rows();
+  const int K = int(groups * dict.rows());
   Eigen::MatrixXd Q(K, K);
-  Eigen::VectorXd w(groups * dict.cols());
-  for (Eigen::Index k = 0; k < K; ++k) factoredColumn(dictT, window, groups, int(k), Q.data() + k * K, w);
+  Eigen::MatrixXd w(groups * dict.cols(), kColumnBatch);
+  std::vector<int> ks(kColumnBatch);
+  for (int k0 = 0; k0 < K; k0 += kColumnBatch) {
+    const int n = std::min(kColumnBatch, K - k0);
+    for (int j = 0; j < n; ++j) ks[j] = k0 + j;
+    factoredColumns(D, dictT, window, groups, ks.data(), n, Q.data() + std::size_t(k0) * K, K, w);
+  }
   return Q;
 }
 
@@ -217,15 +269,13 @@ void L1BallSolver::requireReady(const char* where) const {
 // ---------------------------------------------------------------------------------------------
 // Columns of Q, gradients
 
-void L1BallSolver::formColumn(int k, double* out) { factoredColumn(dictT_, window_, groups_, k, out, wcol_); }
-
-const double* L1BallSolver::column(int k) {
-  if (!factored_) return gram_.data() + std::size_t(k) * K_;
-  int s = slotOf_[k];
-  if (s < 0) {
-    // Least recently used slot whose atom is not free (free atoms' columns stay: the
-    // factor, the gradients and the refactorisations read them). One always exists:
-    // cacheCols ≥ maxSupport + 8, or cacheCols = K.
+void L1BallSolver::formColumns(const int* ks, int n) {
+  // Slots first (least recently used among atoms that are not free: the factor, the gradients
+  // and the refactorisations read the free ones' columns), stamped as they are taken so that
+  // no two columns of the batch share one; cacheCols ≥ maxSupport + 8 + kColumnBatch (or = K)
+  // leaves enough. Then one batched product and a copy into the slots.
+  for (int j = 0; j < n; ++j) {
+    int s = -1;
     long oldest = LONG_MAX;
     for (int t = 0; t < cacheCols_; ++t) {
       const int a = slotAtom_[t];
@@ -236,10 +286,38 @@ const double* L1BallSolver::column(int k) {
       if (pos_[a] < 0 && slotStamp_[t] < oldest) oldest = slotStamp_[t], s = t;
     }
     if (slotAtom_[s] >= 0) slotOf_[slotAtom_[s]] = -1;
-    slotAtom_[s] = k;
-    slotOf_[k] = s;
-    formColumn(k, cache_.data() + std::size_t(s) * K_);
-    ++columnsFormed_;
+    slotAtom_[s] = ks[j];
+    slotOf_[ks[j]] = s;
+    slotStamp_[s] = ++clock_;
+  }
+  factoredColumns(dict_, dictT_, window_, groups_, ks, n, batchOut_.data(), K_, batchW_);
+  for (int j = 0; j < n; ++j)
+    std::copy_n(batchOut_.data() + std::size_t(j) * K_, K_, cache_.data() + std::size_t(slotOf_[ks[j]]) * K_);
+  columnsFormed_ += n;
+}
+
+void L1BallSolver::prefetchColumns(const int* ks, int n) {
+  if (!factored_) return;
+  int batch[kColumnBatch];
+  int m = 0;
+  for (int i = 0; i < n; ++i) {
+    const int k = ks[i];
+    if (slotOf_[k] >= 0) continue;
+    bool dup = false;
+    for (int j = 0; j < m && !dup; ++j) dup = batch[j] == k;
+    if (dup) continue;
+    batch[m++] = k;
+    if (m == kColumnBatch) formColumns(batch, m), m = 0;
+  }
+  if (m > 0) formColumns(batch, m);
+}
+
+const double* L1BallSolver::column(int k) {
+  if (!factored_) return gram_.data() + std::size_t(k) * K_;
+  int s = slotOf_[k];
+  if (s < 0) {
+    formColumns(&k, 1);
+    s = slotOf_[k];
   }
   slotStamp_[s] = ++clock_;
   return cache_.data() + std::size_t(s) * K_;
@@ -447,6 +525,13 @@ bool L1BallSolver::warmStart(Eigen::Ref<Eigen::VectorXd> x) {
     for (int i = 0; i < blockSize_; ++i) nnz += blk[i] > 0;
   }
   if (nnz > cap_) return false;
+  if (factored_) {
+    // The start's columns in batches, not one product with D each.
+    int m = 0;
+    for (int k = 0; k < K_; ++k)
+      if (x[k] > 0) cand2_[m++] = k;
+    prefetchColumns(cand2_.data(), m);
+  }
   for (int k = 0; k < K_; ++k)
     if (x[k] > 0 && !appendFree(k)) x[k] = 0;  // dependent on the earlier ones: drop it
   sums_.setZero();
@@ -924,6 +1009,7 @@ void L1BallSolver::certify(Eigen::Ref<Eigen::VectorXd> x, bool fromFreeSet, bool
     radiusSum += radius;
   }
   nnz_ = m;
+  kktScale_ = scale;
   kkt_ = worst / scale;
   gap_ = std::max(0.0, gap);
   relGap_ = radiusSum > 0 ? gap_ / (scale * radiusSum) : 0.0;
@@ -945,7 +1031,7 @@ SolverInfo L1BallSolver::solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, d
   require(!(lambda < 0), "L1BallSolver::solvePenalized: lambda must be >= 0, got ", lambda);
   iterations_ = fistaIterations_ = nnz_ = fullPricings_ = 0;
   usedFallback_ = false;
-  kkt_ = gap_ = relGap_ = objective_ = 0;
+  kkt_ = gap_ = relGap_ = objective_ = kktScale_ = 0;
   thetaOut_.setZero();
   if (K_ == 0) return info_ = SolverInfo::Success;
   rho_ = 0;

@@ -1,13 +1,15 @@
 // SPDX-License-Identifier: Apache-2.0
 /// \file
-/// \brief Small dense kernels the per-pixel solvers share: Cholesky on a caller's buffer, and
-/// `ActiveCholesky`, a factor kept up to date as an active set changes (updates in cholesky_update.h).
+/// \brief Small dense kernels the per-pixel solvers share: Cholesky on a caller's buffer,
+/// `ActiveCholesky`, a factor kept up to date as an active set changes (updates in cholesky_update.h),
+/// and `productColumns`, a matrix product whose columns do not depend on what they are batched with.
 ///
 /// Eigen's decompositions own their storage; these work in place on a column-major block of
 /// a preallocated workspace, so that per-pixel solves allocate nothing.
 #pragma once
 
 #include <cmath>
+#include <algorithm>
 #include <cstddef>
 #include <vector>
 
@@ -39,6 +41,97 @@ inline bool choleskyInPlace(double* A, int k, int lda) {
 /// Solves \f$ L L^\top z = r \f$ in place (r becomes z), L from `choleskyInPlace`
 /// (`choleskySolve` of cholesky_update.h under the name this header has always had).
 inline void choleskySolveInPlace(const double* L, int k, int lda, double* r) { choleskySolve(L, k, lda, r); }
+
+/// A matrix stored for `productColumns`: panels of 32 consecutive rows, each panel's 32 × depth
+/// block contiguous in column order (the last panel zero-padded). A panel (20 KB at depth 81)
+/// is read once and stays in L1 while every column of a batch uses it.
+struct RowPanels {
+  static constexpr int kRows = 32;
+  std::ptrdiff_t rows = 0, depth = 0;
+  std::ptrdiff_t live = 0;  ///< rows from here on are zero (products skip them)
+  std::vector<double> data;
+  /// From a column-major rows × depth matrix with leading dimension lda.
+  void assign(const double* A, std::ptrdiff_t rows_, std::ptrdiff_t depth_, std::ptrdiff_t lda) {
+    rows = rows_;
+    depth = depth_;
+    const std::ptrdiff_t panels = (rows + kRows - 1) / kRows;
+    data.assign(std::size_t(panels * kRows * depth), 0.0);
+    for (std::ptrdiff_t p = 0; p < panels; ++p)
+      for (std::ptrdiff_t i = 0; i < depth; ++i)
+        for (int r = 0; r < kRows && p * kRows + r < rows; ++r)
+          data[std::size_t((p * depth + i) * kRows + r)] = A[i * lda + p * kRows + r];
+    live = 0;
+    for (std::ptrdiff_t r = rows - 1; r >= 0 && live == 0; --r)
+      for (std::ptrdiff_t i = 0; i < depth && live == 0; ++i)
+        if (A[i * lda + r] != 0.0) live = r + 1;
+  }
+  /// Row r's depth values, replaced.
+  void setRow(std::ptrdiff_t r, const double* values) {
+    double* base = data.data() + (r / kRows) * kRows * depth + r % kRows;
+    for (std::ptrdiff_t i = 0; i < depth; ++i) base[i * kRows] = values[i];
+    if (r >= live) live = r + 1;  // (a row set to zero keeps the watermark: still exact)
+  }
+};
+
+/// \f$ C_{:,j} = A\,B_{:,j} \f$ for j < m: A (rows × depth) in `RowPanels` form, B depth × m and
+/// C rows × m column-major with leading dimensions ldb, ldc (C must not overlap B).
+///
+/// Every entry is accumulated over the depth in ascending order whatever m is, so a column
+/// has the same bits formed alone or in any batch (a GEMM's blocking, or its switch to a
+/// matrix–vector kernel at m = 1, would change them). That is what lets the solvers batch
+/// per-window products — the l1-ball solver's Q columns, eq. (10)'s q for a group of pixels —
+/// and still give results that do not depend on batching, threads or tiles. Why batch: A (the
+/// dictionary, K × ν, 0.6 MB at K = 1024) is read from memory once per batch instead of once
+/// per column; a column costs 11–14 µs in a batch of 8 against 28 µs alone with cold caches
+/// (K = 1024, ν = 81, on the 2-core development machine).
+inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t ldb, std::ptrdiff_t m, double* C,
+                           std::ptrdiff_t ldc) {
+  // Eight 4-wide accumulators by name (an array of 32 doubles is kept on the stack by GCC).
+  typedef double V4 __attribute__((vector_size(32)));
+  auto load = [](const double* p) {
+    V4 v;
+    __builtin_memcpy(&v, p, sizeof v);
+    return v;
+  };
+  constexpr int R = RowPanels::kRows;
+  const std::ptrdiff_t depth = A.depth;
+  // Rows past the watermark are zero whatever B is (B finite): written, not computed.
+  for (std::ptrdiff_t j = 0; j < m; ++j)
+    for (std::ptrdiff_t r = A.live; r < A.rows; ++r) C[j * ldc + r] = 0.0;
+  for (std::ptrdiff_t r0 = 0; r0 < A.live; r0 += R) {
+    const double* panel = A.data.data() + r0 * depth;
+    const int rowsHere = int(std::min<std::ptrdiff_t>(R, A.rows - r0));
+    for (std::ptrdiff_t j = 0; j < m; ++j) {
+      const double* b = B + j * ldb;
+      V4 c0 = {}, c1 = {}, c2 = {}, c3 = {}, c4 = {}, c5 = {}, c6 = {}, c7 = {};
+      for (std::ptrdiff_t i = 0; i < depth; ++i) {
+        const double* a = panel + i * R;
+        const V4 bi = {b[i], b[i], b[i], b[i]};
+        c0 += bi * load(a);
+        c1 += bi * load(a + 4);
+        c2 += bi * load(a + 8);
+        c3 += bi * load(a + 12);
+        c4 += bi * load(a + 16);
+        c5 += bi * load(a + 20);
+        c6 += bi * load(a + 24);
+        c7 += bi * load(a + 28);
+      }
+      double* c = C + j * ldc + r0;
+      if (rowsHere == R) {
+        __builtin_memcpy(c, &c0, 32), __builtin_memcpy(c + 4, &c1, 32), __builtin_memcpy(c + 8, &c2, 32);
+        __builtin_memcpy(c + 12, &c3, 32), __builtin_memcpy(c + 16, &c4, 32), __builtin_memcpy(c + 20, &c5, 32);
+        __builtin_memcpy(c + 24, &c6, 32), __builtin_memcpy(c + 28, &c7, 32);
+      } else {
+        // The padded panel: same arithmetic (its extra rows are zeros), only the live rows kept.
+        double tmp[R];
+        __builtin_memcpy(tmp, &c0, 32), __builtin_memcpy(tmp + 4, &c1, 32), __builtin_memcpy(tmp + 8, &c2, 32);
+        __builtin_memcpy(tmp + 12, &c3, 32), __builtin_memcpy(tmp + 16, &c4, 32), __builtin_memcpy(tmp + 20, &c5, 32);
+        __builtin_memcpy(tmp + 24, &c6, 32), __builtin_memcpy(tmp + 28, &c7, 32);
+        for (int r = 0; r < rowsHere; ++r) c[r] = tmp[r];
+      }
+    }
+  }
+}
 
 }  // namespace vitrail::dense
 

@@ -105,12 +105,16 @@
 #include <Eigen/Core>
 #include <vector>
 
+#include "vitrail/solvers/dense.h"
 #include "vitrail/solvers/status.h"
 
 namespace vitrail {
 
 class L1BallSolver {
  public:
+  /// Columns of Q the factored mode forms in one product (a warm start's; see `productColumns`).
+  static constexpr int kColumnBatch = 16;
+
   L1BallSolver() = default;
   explicit L1BallSolver(const Eigen::Ref<const Eigen::MatrixXd>& gram, int groups = 1) { compute(gram, groups); }
 
@@ -125,6 +129,12 @@ class L1BallSolver {
   /// Factored mode, step 2, per window: the window Gram \f$ G = L_n L_n^\top \f$ ((groups·ν)² with
   /// blocks \f$ G_{cc'} = L^c_n L^{c'\top}_n \f$). Copies G and empties the column cache; no allocation.
   L1BallSolver& computeWindow(const Eigen::Ref<const Eigen::MatrixXd>& windowGram);
+  /// Factored mode: replaces atom a (0 ≤ a < K_d; its ν values) between solves, keeping the
+  /// window and the column cache: row a of every cached column is recomputed (O(groups²ν² +
+  /// cached·groups·ν)) and a's own columns are dropped. For working sets of atoms that grow one
+  /// atom at a time (unused rows are zero atoms, which never join). Cached entries it rewrites
+  /// are evaluated as (G D_aᵀ)·D_k rather than D_a·(G D_kᵀ): equal to rounding, not bit for bit.
+  L1BallSolver& replaceAtom(int a, const double* values);
   /// The Q of the factored mode, formed column by column with the solver's own kernel (for
   /// tests and for callers who share one window among very many pixels).
   static Eigen::MatrixXd factoredGram(const Eigen::Ref<const Eigen::MatrixXd>& dict,
@@ -151,7 +161,8 @@ class L1BallSolver {
   /// 0 = min(K, groups·ν + groups) in the factored mode (rank Q + caps bounds the support of
   /// an active-set solution) and min(K, 512) with an explicit Q. Resizes the workspace now.
   L1BallSolver& setMaxSupport(int n);
-  /// Columns the factored mode keeps (default 0 = max(min(K, 128), maxSupport + 8)). Resizes now.
+  /// Columns the factored mode keeps (default 0 = max(min(K, 256), maxSupport + 8 + kColumnBatch),
+  /// at most K). Resizes now.
   L1BallSolver& setCacheColumns(int n);
   /// Partial pricing gives way to a full one when the list's best reduced gradient is weaker
   /// than this fraction of the last full pricing's best (default 0.3; 0: only when it runs dry).
@@ -174,6 +185,8 @@ class L1BallSolver {
   int fallbackIterationsDone() const { return fistaIterations_; }
   /// Worst KKT violation of the last solution, relative to scale (see the file comment).
   double kktViolation() const { return kkt_; }
+  /// The scale that kktViolation() is relative to (see the file comment).
+  double kktScale() const { return kktScale_; }
   /// Duality (Frank–Wolfe) gap of the last solution, absolute: f(α) − f* ≤ dualityGap().
   double dualityGap() const { return gap_; }
   /// dualityGap() / (scale · Σ_g radius_g).
@@ -198,11 +211,12 @@ class L1BallSolver {
  private:
   void allocate();
   void requireReady(const char* where) const;
+  void formColumns(const int* ks, int n);
+  void prefetchColumns(const int* ks, int n);
   SolverInfo solveImpl(const Eigen::Ref<const Eigen::VectorXd>& q, double lambda, const double* mu,
                        Eigen::Ref<Eigen::VectorXd> x, bool warm);
   int groupOf(int k) const { return k / blockSize_; }
   const double* column(int k);
-  void formColumn(int k, double* out);
   bool appendFree(int k);
   int exchange(int k, Eigen::Ref<Eigen::VectorXd> x);
   int degenerateDrop(int g, Eigen::Ref<Eigen::VectorXd> x);
@@ -223,17 +237,20 @@ class L1BallSolver {
   void certify(Eigen::Ref<Eigen::VectorXd> x, bool fromFreeSet, bool gradientFresh);
 
   // Problem.
-  bool factored_ = false, ready_ = false, windowSet_ = false, inputFinite_ = true, dictFinite_ = true;
+  bool factored_ = false, ready_ = false, windowSet_ = false, inputFinite_ = true, dictFinite_ = true,
+       windowFinite_ = true;
   int K_ = 0, groups_ = 1, blockSize_ = 0, nu_ = 0, atoms_ = 0;
   Eigen::MatrixXd gram_;                 // explicit Q (compute mode)
-  Eigen::MatrixXd dictT_;                // ν × K_d: column k is atom k (factored mode)
+  dense::RowPanels dict_;                // K_d × ν, row k atom k, in panels (factored mode)
+  Eigen::MatrixXd dictT_;                // ν × K_d: column k is atom k
   Eigen::MatrixXd window_;               // (groups ν)² window Gram (factored mode)
   // Column cache (factored mode).
   Eigen::MatrixXd cache_;                // K × cacheCols
   std::vector<int> slotOf_, slotAtom_;
   std::vector<long> slotStamp_;
   long clock_ = 0, columnsFormed_ = 0;
-  Eigen::VectorXd wcol_, u_, v_;         // groups·ν scratch
+  Eigen::VectorXd u_, v_;                // groups·ν scratch
+  Eigen::MatrixXd batchOut_, batchW_;    // K × batch and groups·ν × batch: columns being formed
   // Active set.
   int cap_ = 0, cacheCols_ = 0, n_ = 0;
   Eigen::MatrixXd chol_;                 // cap × cap, factor of H = Q_FF + ρ E Eᵀ
@@ -257,7 +274,7 @@ class L1BallSolver {
   SolverInfo info_ = SolverInfo::Success;
   int iterations_ = 0, fistaIterations_ = 0, nnz_ = 0, fullPricings_ = 0;
   bool usedFallback_ = false;
-  double kkt_ = 0, gap_ = 0, relGap_ = 0, objective_ = 0;
+  double kkt_ = 0, gap_ = 0, relGap_ = 0, objective_ = 0, kktScale_ = 0;
 };
 
 /// What one solve of an `L1BallSolver` reported (its accessors right after the solve).
