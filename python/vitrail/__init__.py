@@ -122,8 +122,9 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
 
 def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: int = 0, *,
                    shift_mode: str = "auto", coupled: bool = False, mu_scale: float = 1.0,
-                   threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True, prune: bool = True,
-                   prune_significance: float = 8.0, prune_max_rss_increase: float = 1.0, max_terms: int = 0,
+                   threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True,
+                   working_set: bool = True, prune: bool = True, prune_significance: float = 8.0,
+                   prune_max_rss_increase: float = 1.0, max_terms: int = 0,
                    weight_bits: int | str = "auto", progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
@@ -173,6 +174,12 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         the channels' conditioning differs (compare
         ``vitrail.simulate.condition_numbers(L)`` per channel) and relighting is mostly by
         spectrally flat light, accepting that the incident light's colour is not modelled.
+    working_set : bool
+        Solve each pixel on the atoms its neighbours' codes use, check the solution against the
+        whole dictionary (one product) and solve again with any atom that violates optimality,
+        until none does (default): the same certified optimum as a solve over all atoms, several
+        times faster at K = 1024 (``bench/bench_sparse.py --scale``). False: every solve over
+        the whole dictionary.
     prune : bool
         Compact codes (default): each row is then pruned by backward elimination on the same
         data and its kept terms refit (see :func:`prune_codes`); about half of the terms remain
@@ -183,8 +190,8 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
     """
     ltm = _vitrail.recover_sparse(Y, L, geometry, dictionary, mu, shift, shift_mode=shift_mode,
                                   coupled=coupled, mu_scale=mu_scale, threads=threads,
-                                  tolerance=tolerance, warm_start=warm_start, prune=prune,
-                                  prune_significance=prune_significance,
+                                  tolerance=tolerance, warm_start=warm_start, working_set=working_set,
+                                  prune=prune, prune_significance=prune_significance,
                                   prune_max_rss_increase=prune_max_rss_increase, max_terms=max_terms,
                                   weight_bits=weight_bits, progress=progress)
     return _warn_from(ltm)

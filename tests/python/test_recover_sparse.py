@@ -142,3 +142,36 @@ def test_joint_translations_beat_averaging_when_well_determined(material):
     avg = vitrail.recover_sparse(Y, L, small, D, mu="auto", shift=1, shift_mode="average", prune=False)
     assert joint.metadata["shift_mode"] == "joint" and avg.metadata["shift_mode"] == "average"
     assert vitrail.snr(sub, joint) > vitrail.snr(sub, avg) + 3
+
+
+def test_working_set_reaches_the_whole_dictionarys_optimum():
+    """Column generation (the default past 384 atoms) against solves over all atoms: the same
+    certified optimum under natural light (objectives equal to the tolerance), whatever mu."""
+    g = vitrail.BandGeometry(camera_size=(24, 24), light_size=(8, 8), window=9)
+    sample = sim.glass(g, channels=3, material="heterogeneous", seed=5)
+    target = sim.glass(g, channels=3, material="heterogeneous", seed=6)
+    rows = sample.ltm.band().reshape(-1, 81).astype(np.float64)
+    rows = rows[rows.sum(axis=1) > 0]
+    rng = np.random.default_rng(0)
+    atoms = rows[rng.choice(len(rows), 600, replace=False)] + 1e-3 * rng.random((600, 81))
+    D = vitrail.Dictionary.from_atoms(atoms.reshape(600, 9, 9).astype(np.float32), "test")
+    frames = sim.natural_illumination(g.light_size, frames=60, seed=3)
+    L = np.asarray(frames[0] if isinstance(frames, tuple) else frames, np.float32)
+    Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
+    energy = float(np.sum(Y.astype(np.float64) ** 2))
+    for mu in ("auto", (1.1 * target.transmittance).astype(np.float32)):
+        fits = {}
+        for ws in (True, False):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", vitrail.VitrailWarning)
+                ltm = vitrail.recover_sparse(Y, L, g, D, mu, prune=False, working_set=ws, threads=2)
+            assert ltm.metadata["solver_failures"] == 0
+            assert ltm.metadata["max_kkt_violation"] <= 1e-8
+            residual = Y.astype(np.float64) - ltm.relight_stack(L).astype(np.float64)
+            fits[ws] = (float(np.sum(residual ** 2)), ltm)
+        (f_ws, a), (f_all, b) = fits[True], fits[False]
+        # Both certified to 1e-8 of the scale: the objectives agree far below the data's energy
+        # (float32 code weights limit the comparison, not the solvers).
+        assert abs(f_ws - f_all) <= 1e-5 * energy, (mu if isinstance(mu, str) else "map", f_ws, f_all)
+        band_a, band_b = a.band().astype(np.float64), b.band().astype(np.float64)
+        assert 10 * np.log10(np.sum(band_b ** 2) / np.sum((band_a - band_b) ** 2)) > 30

@@ -37,7 +37,7 @@ void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const c
 void bindRecoverySparse(py::module_& m) {
   m.def("recover_sparse", [](py::object Y, py::object L, const BandGeometry& g, const Dictionary& dict,
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
-                             int threads, double tolerance, bool warmStart, bool prune, double pruneSignificance,
+                             int threads, double tolerance, bool warmStart, bool workingSet, bool prune, double pruneSignificance,
                              double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
@@ -51,6 +51,7 @@ void bindRecoverySparse(py::module_& m) {
         opt.threads = threads;
         opt.tolerance = tolerance;
         opt.warmStart = warmStart;
+        opt.workingSet = workingSet;
         opt.prune = prune;
         opt.pruning.significance = pruneSignificance;
         opt.pruning.maxRssIncrease = pruneMaxRssIncrease;
@@ -65,7 +66,8 @@ void bindRecoverySparse(py::module_& m) {
       py::arg("shift_mode") = shiftModeName(SparseRecoveryOptions{}.shiftMode),
       py::arg("coupled") = SparseRecoveryOptions{}.coupled, py::arg("mu_scale") = SparseRecoveryOptions{}.muScale,
       py::arg("threads") = SparseRecoveryOptions{}.threads, py::arg("tolerance") = SparseRecoveryOptions{}.tolerance,
-      py::arg("warm_start") = SparseRecoveryOptions{}.warmStart, py::arg("prune") = SparseRecoveryOptions{}.prune,
+      py::arg("warm_start") = SparseRecoveryOptions{}.warmStart,
+      py::arg("working_set") = SparseRecoveryOptions{}.workingSet, py::arg("prune") = SparseRecoveryOptions{}.prune,
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
@@ -76,6 +78,8 @@ mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile ca
 (H_c, W_c, C) array, or 'unbounded'/None. shift: delta of eq. (11) (translations in
 [-delta, delta]^2), combined by 'average' (the Appendix) or 'joint' (one solve over all
 translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), else the centre window only. coupled: eq. (12), three codes per output channel over the RGB window.
+working_set (default on): each solve on the atoms the neighbouring codes use, checked against the
+whole dictionary and re-solved with any violating atom (the same certified optimum, faster at large K).
 prune (default on): compact codes, each row pruned by backward elimination on the same data and refit
 (see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).)doc");
 }

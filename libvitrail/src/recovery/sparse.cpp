@@ -12,6 +12,7 @@
 #include "vitrail/recovery/banded.h"
 #include "vitrail/recovery/windows.h"
 #include "vitrail/solvers/l1ball.h"
+#include "working_set.h"
 
 namespace vitrail {
 
@@ -43,6 +44,11 @@ std::shared_ptr<const AtomSet> atomSetOf(const Dictionary& dict) {
 namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+// Capacity of a working set of atoms (per channel and configuration). Measured on
+// bench_sparse.py's scale problem (K = 1024, P = 138 natural frames, 4.4 camera pixels per light
+// pixel): 128 atoms refill constantly (the codes of one row of windows use ~90, a third new per
+// window), 192 and 512 are slower than 384, which re-solves ~8 % of the pixels.
+constexpr int kWorkingSetAtoms = 384;
 
 // What one solve fits: a design dictionary over a window of width `width`, centred on the
 // pixel's anchor displaced by (cx, cy); design atom j stands for `terms[j]` (atom, shift).
@@ -171,11 +177,20 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
 
   struct Workspace {
     std::vector<L1BallSolver> solvers;  // one per configuration (its column cache stays warm)
+    std::vector<detail::AtomWorkingSet> sets;  // per (channel, configuration), when used
     std::unordered_map<std::int64_t, WindowData> cache;
-    Eigen::VectorXd y, b, q, alpha, muv;
+    Eigen::VectorXd y, bs, q, alpha, muv;  // bs: L_n y per slot
     std::vector<Eigen::VectorXd> previous;  // per (channel, config): last code
     Eigen::MatrixXd lnMasked, gramMasked;
   };
+  // Column generation (working_set.h) pays when the design is much larger than what a window's
+  // codes use; below the set's capacity it would only add the checks.
+  const bool useSet = opt.workingSet && Ks > kWorkingSetAtoms;
+  std::vector<dense::RowPanels> designPanels(useSet ? R : 0);  // shared by the sets of every thread
+  for (std::size_t r = 0; r < designPanels.size(); ++r)
+    designPanels[r].assign(configs[r].design.data(), configs[r].design.rows(), configs[r].design.cols(),
+                           configs[r].design.rows());
+  detail::AtomWorkingSet noSet;
   std::vector<Workspace> work(nthreads);
   for (auto& w : work) {
     w.solvers.resize(R);
@@ -183,6 +198,13 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       w.solvers[r].setDictionary(configs[r].design, S);
       w.solvers[r].setTolerance(opt.tolerance);
     }
+    if (useSet) {
+      w.sets.resize(std::size_t(C) * R);
+      for (int c = 0; c < C; ++c)
+        for (int r = 0; r < R; ++r)
+          w.sets[std::size_t(c) * R + r].init(configs[r].design, designPanels[r], S, opt.tolerance, kWorkingSetAtoms);
+    }
+    w.bs.resize(std::int64_t(S) * nus);
     w.y.resize(P);
     w.q.resize(std::int64_t(Ks) * S);
     w.alpha.resize(std::int64_t(Ks) * S);
@@ -213,9 +235,23 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       Workspace& w = work[t];
       w.cache.clear();  // rows are independent tasks; keep memory bounded
       for (auto& p : w.previous) p.setZero();
+      // Each row starts its working sets empty: what a thread solved before must not shape this
+      // row's path (the result would depend on the thread count and the schedule).
+      for (auto& set : w.sets) set.clear();
       double localKkt = 0;
       std::int64_t done = 0;
       for (const WindowGroup& grp : groups.row(row)) {
+        if (capped && !resolve.empty()) {
+          // Auto's second pass: a window none of whose rows changes costs nothing (not even its Gram).
+          bool any = false;
+          for (int k = 0; k < grp.count && !any; ++k)
+            for (std::size_t i = 0; i < std::size_t(C) * S && !any; ++i)
+              any = resolve[std::size_t(groups.pixel(grp, k)) * C * S + i];
+          if (!any) {
+            done += grp.count;
+            continue;
+          }
+        }
         for (int r = 0; r < R; ++r) {
           const SolveConfig& cfg = configs[r];
           L1BallSolver& solver = w.solvers[r];
@@ -223,7 +259,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
           for (int c = 0; c < C; ++c) {
             // Channels sharing a plane share the window, and so the solver's column cache.
             WindowData& wd = windowData(w, grp.anchor.x + cfg.cx, grp.anchor.y + cfg.cy, c);
-            if (loaded != &wd.gram) solver.computeWindow(wd.gram);
+            detail::AtomWorkingSet& set = useSet ? w.sets[std::size_t(c) * R + r] : noSet;
+            if (useSet)
+              set.beginWindow(wd.gram);
+            else if (loaded != &wd.gram)
+              solver.computeWindow(wd.gram);
             loaded = &wd.gram;
             for (int k = 0; k < grp.count; ++k) {
               const std::int64_t pix = groups.pixel(grp, k);
@@ -252,21 +292,31 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 w.gramMasked.setZero(stacked.rows(), stacked.rows());
                 w.gramMasked.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
                 w.gramMasked.triangularView<Eigen::StrictlyUpper>() = w.gramMasked.transpose();
-                solver.computeWindow(w.gramMasked);
+                if (useSet)
+                  set.setGram(w.gramMasked);
+                else
+                  solver.computeWindow(w.gramMasked);
               }
-              for (int s = 0; s < S; ++s) {
-                w.b.noalias() = wd.ln[s] * w.y;
-                w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.b;
-              }
+              for (int s = 0; s < S; ++s) w.bs.segment(std::int64_t(s) * nus, nus).noalias() = wd.ln[s] * w.y;
               for (int s = 0; s < S; ++s) w.muv[s] = capped ? caps[base + s] : kInf;
               Eigen::VectorXd& prev = w.previous[std::size_t(c) * R + r];
               w.alpha = prev;
-              const SolverInfo info = solver.solve(w.q, w.muv, w.alpha, opt.warmStart);
-              if (!allFinite) solver.computeWindow(wd.gram);
+              SolverInfo info;
+              if (useSet) {
+                info = set.solve(w.bs, w.muv, w.alpha, opt.warmStart);
+                if (set.usedFallback()) ++fallbacks;
+                localKkt = std::max(localKkt, set.kktViolation());
+                if (!allFinite) set.setGram(wd.gram);
+              } else {
+                for (int s = 0; s < S; ++s)
+                  w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.bs.segment(std::int64_t(s) * nus, nus);
+                info = solver.solve(w.q, w.muv, w.alpha, opt.warmStart);
+                if (solver.usedFallback()) ++fallbacks;
+                localKkt = std::max(localKkt, solver.kktViolation());
+                if (!allFinite) solver.computeWindow(wd.gram);
+              }
               ++solves;
               if (info != SolverInfo::Success) ++failures;
-              if (solver.usedFallback()) ++fallbacks;
-              localKkt = std::max(localKkt, solver.kktViolation());
               prev = w.alpha;
               if (!capped && opt.muRule == MuRule::Auto)
                 for (int s = 0; s < S; ++s)

@@ -86,6 +86,12 @@ struct SparseRecoveryOptions {
   double tolerance = 1e-8;    ///< relative KKT tolerance of each solve
   double dropBelow = 1e-6;    ///< code weights below this fraction of the row's largest are dropped
   bool warmStart = true;      ///< start from the neighbouring pixel's code
+  /// Solve on a working set of atoms (those the neighbouring pixels' codes use), each solution
+  /// checked against the whole dictionary and re-solved with the violating atoms until none is
+  /// left: the same certified optimum, at a fraction of the cost when the design has many more
+  /// atoms (K, or K·(2δ+1)² jointly) than a window's codes use (bench/bench_sparse.py --scale
+  /// measures both). Off: every solve over the whole design, as before.
+  bool workingSet = true;
   /// Compact codes (recovery/code_pruning.h): after the solves, every row is pruned by backward
   /// elimination against the same data and its kept terms refit, within the row's l1 caps
   /// (those of Fixed / PerPixel, and the outlier caps of Auto). Measured on simulated slabs

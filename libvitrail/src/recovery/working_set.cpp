@@ -1,0 +1,199 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "working_set.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace vitrail::detail {
+
+namespace {
+// Violators that join per check: enough that a new window's atoms arrive in a few rounds, few
+// enough that the set stays close to what the codes use.
+constexpr int kJoinPerCheck = 16;
+// Rounds of one pixel. Each adds atoms the restricted optimum lacked, so the objective falls and
+// no set repeats; this bounds a pathological case (the solution stays feasible, reported as not
+// converged).
+constexpr int kMaxRounds = 200;
+}  // namespace
+
+void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels& panels, int groups,
+                          double tolerance, int capacity) {
+  design_ = &design;
+  panels_ = &panels;
+  K_ = int(design.rows());
+  nu_ = int(design.cols());
+  S_ = groups;
+  tol_ = tolerance;
+  capacity_ = std::max(1, std::min(K_, capacity));
+  atoms_.clear();
+  used_.clear();
+  slotOf_.assign(K_, -1);
+  inUsed_.assign(K_, 0);
+  sub_.setZero(capacity_, nu_);
+  solver_.setDictionary(sub_, S_);
+  solver_.setTolerance(tol_);
+  dirty_ = true;
+  windowed_ = false;
+  qW_.resize(std::int64_t(S_) * capacity_);
+  aW_.resize(std::int64_t(S_) * capacity_);
+  u_.resize(std::int64_t(S_) * nu_);
+  v_.resize(std::int64_t(S_) * nu_);
+  g_.resize(std::int64_t(S_) * K_);
+  row_.resize(nu_);
+  violators_.reserve(K_);
+  keep_.reserve(K_);
+  restricted_ = added_ = 0;
+}
+
+void AtomWorkingSet::clear() {
+  rebuild({});
+  for (int k : used_) inUsed_[k] = 0;
+  used_.clear();
+}
+
+void AtomWorkingSet::rebuild(const std::vector<int>& keep) {
+  for (int k : atoms_) slotOf_[k] = -1;
+  atoms_.clear();
+  sub_.setZero();
+  for (int k : keep) {
+    if (slotOf_[k] >= 0 || int(atoms_.size()) == capacity_) continue;
+    slotOf_[k] = int(atoms_.size());
+    sub_.row(int(atoms_.size())) = design_->row(k);
+    atoms_.push_back(k);
+  }
+  dirty_ = true;
+}
+
+bool AtomWorkingSet::add(int k) {
+  if (slotOf_[k] >= 0) return true;
+  if (int(atoms_.size()) == capacity_) return false;
+  const int j = int(atoms_.size());
+  slotOf_[k] = j;
+  atoms_.push_back(k);
+  row_ = design_->row(k).transpose();
+  sub_.row(j) = row_.transpose();
+  // One atom: the solver keeps its window and cached columns (a bulk change re-forms them).
+  if (!dirty_) solver_.replaceAtom(j, row_.data());
+  return true;
+}
+
+void AtomWorkingSet::beginWindow(const Eigen::MatrixXd& gram) {
+  // A set that filled up restarts from what the last window's codes used.
+  if (4 * int(atoms_.size()) > 3 * capacity_) rebuild(used_);
+  for (int k : used_) inUsed_[k] = 0;
+  used_.clear();
+  windowed_ = false;
+  setGram(gram);
+}
+
+void AtomWorkingSet::setGram(const Eigen::MatrixXd& gram) {
+  gram_ = &gram;
+  windowed_ = false;
+}
+
+void AtomWorkingSet::sync() {
+  if (dirty_) {
+    solver_.setDictionary(sub_, S_);  // same shape: no allocation
+    solver_.setTolerance(tol_);
+    dirty_ = false;
+    windowed_ = false;
+  }
+  if (!windowed_) {
+    solver_.computeWindow(*gram_);
+    windowed_ = true;
+  }
+}
+
+SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd& mu, Eigen::VectorXd& alpha,
+                                 bool warm) {
+  fallback_ = false;
+  if (warm) {
+    // The start's atoms join; if they do not fit, the set restarts from them and this window's codes.
+    bool fits = true;
+    for (int s = 0; s < S_ && fits; ++s)
+      for (int k = 0; k < K_ && fits; ++k)
+        if (alpha[std::int64_t(s) * K_ + k] > 0) fits = add(k);
+    if (!fits) {
+      keep_.clear();
+      for (int s = 0; s < S_; ++s)
+        for (int k = 0; k < K_; ++k)
+          if (alpha[std::int64_t(s) * K_ + k] > 0) keep_.push_back(k);
+      keep_.insert(keep_.end(), used_.begin(), used_.end());
+      rebuild(keep_);
+    }
+  } else {
+    alpha.setZero();
+  }
+  SolverInfo info = SolverInfo::Success;
+  bool start = warm;
+  const int W = capacity_;
+  for (int round = 0;; ++round) {
+    sync();
+    const int rows = int(atoms_.size());  // the rest are zero atoms: q = 0 there
+    qW_.setZero();
+    for (int s = 0; s < S_; ++s) {
+      qW_.segment(std::int64_t(s) * W, rows).noalias() = sub_.topRows(rows) * b.segment(std::int64_t(s) * nu_, nu_);
+      for (int j = 0; j < W; ++j)
+        aW_[std::int64_t(s) * W + j] = start && j < int(atoms_.size()) ? alpha[std::int64_t(s) * K_ + atoms_[j]] : 0.0;
+    }
+    info = solver_.solve(qW_, mu, aW_, start);
+    ++restricted_;
+    fallback_ = fallback_ || solver_.usedFallback();
+    const int n = int(atoms_.size());
+    alpha.setZero();
+    u_.setZero();
+    for (int s = 0; s < S_; ++s)
+      for (int j = 0; j < n; ++j) {
+        const double a = aW_[std::int64_t(s) * W + j];
+        if (!(a > 0)) continue;
+        alpha[std::int64_t(s) * K_ + atoms_[j]] = a;
+        u_.segment(std::int64_t(s) * nu_, nu_) += a * sub_.row(j).transpose();  // u = (I ⊗ D_W)ᵀ α_W
+      }
+    const Eigen::VectorXd& theta = solver_.capMultipliers();
+    // The restricted problem's scale is at most the whole problem's: checking against it is the
+    // stricter test, so a pass certifies the whole problem.
+    const double scale = std::max(solver_.kktScale(), 1e-300);
+    const double worstW = solver_.kktViolation() * scale;
+    // The whole dictionary's gradient, g = (I ⊗ D)(G u − b), in one product.
+    v_.noalias() = *gram_ * u_;
+    v_ -= b;
+    dense::productColumns(*panels_, v_.data(), nu_, S_, g_.data(), K_);
+    const double gtol = 0.5 * tol_ * scale;
+    violators_.clear();
+    double worstOut = 0;
+    for (int k = 0; k < K_; ++k) {
+      if (slotOf_[k] >= 0) continue;
+      double r = std::numeric_limits<double>::infinity();
+      for (int s = 0; s < S_; ++s)
+        if (mu[s] > 0) r = std::min(r, g_[std::int64_t(s) * K_ + k] + theta[s]);
+      if (r < 0) worstOut = std::max(worstOut, -r);
+      if (r < -gtol) violators_.emplace_back(r, k);
+    }
+    if (violators_.empty() || round == kMaxRounds) {
+      kkt_ = std::max(worstW, worstOut) / scale;
+      if (!violators_.empty() && info == SolverInfo::Success) info = SolverInfo::NoConvergence;
+      for (int s = 0; s < S_; ++s)
+        for (int j = 0; j < n; ++j)
+          if (aW_[std::int64_t(s) * W + j] > 0 && !inUsed_[atoms_[j]]) inUsed_[atoms_[j]] = 1, used_.push_back(atoms_[j]);
+      return info;
+    }
+    const int join = std::min<int>(kJoinPerCheck, int(violators_.size()));
+    std::partial_sort(violators_.begin(), violators_.begin() + join, violators_.end());
+    bool fits = true;
+    for (int i = 0; i < join && fits; ++i) fits = add(violators_[i].second);
+    if (!fits) {
+      // Full: keep this solution's atoms and the violators (the window's other codes are refound).
+      keep_.clear();
+      for (int s = 0; s < S_; ++s)
+        for (int k = 0; k < K_; ++k)
+          if (alpha[std::int64_t(s) * K_ + k] > 0) keep_.push_back(k);
+      for (int i = 0; i < join; ++i) keep_.push_back(violators_[i].second);
+      rebuild(keep_);
+    }
+    added_ += join;
+    start = true;
+  }
+}
+
+}  // namespace vitrail::detail
