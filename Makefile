@@ -33,6 +33,7 @@ FIGURES := out/figures
 figures: bootstrap
 	$(PY) bench/bench_nnls.py --json $(RESULTS)/nnls.json
 	$(PY) bench/bench_sparse.py --json $(RESULTS)/sparse.json
+	$(PY) bench/bench_sparse.py --scale --json $(RESULTS)/sparse_scale.json
 	$(PY) bench/bench_speed_accuracy.py --out $(FIGURES) --json $(RESULTS)/speed_accuracy.json
 	$(PY) bench/bench_relight.py --json $(RESULTS)/relight.json
 	$(PY) bench/bench_code_size.py --camera 48 --light 24 --chart $(FIGURES)/code_size_heterogeneous.png \

@@ -215,17 +215,22 @@ def main(argv=None):
         kw = dict(coupled=options["coupled"], threads=args.threads)
         mu = options["mu"] if args.method == "sparse" else None
         # Fastest of two runs each: a shared machine's noise only ever adds time.
-        def timed(prune):
+        def timed(prune, working_set=True):
             t0 = time.perf_counter()
-            vitrail.recover_sparse(Yt, Lt, tg["geometry"], options["dictionary"], mu, 0, prune=prune, **kw)
+            vitrail.recover_sparse(Yt, Lt, tg["geometry"], options["dictionary"], mu, 0, prune=prune,
+                                   working_set=working_set, **kw)
             return time.perf_counter() - t0
         split["solve"] = min(timed(False) for _ in range(2))
         split["prune"] = max(0.0, min(timed(True) for _ in range(2)) - split["solve"])
+        # The same solves over the whole dictionary (no working set), for the record.
+        split["solve_whole_dictionary"] = min(timed(False, working_set=False) for _ in range(2))
     tile_pc = t * t * 3
     split["render"] = render_tile
     print(f"one {t}x{t} tile in memory: render {render_tile:.2f} s, solve {split['solve']:.2f} s"
           + (f", prune {split['prune']:.2f} s" if "prune" in split else "")
-          + f" -> solve {tile_pc / split['solve']:,.0f} px-ch/s on {T} thread(s)")
+          + f" -> solve {tile_pc / split['solve']:,.0f} px-ch/s on {T} thread(s)"
+          + (f" (over the whole dictionary, working_set=False: {split['solve_whole_dictionary']:.2f} s,"
+             f" {tile_pc / split['solve_whole_dictionary']:,.0f} px-ch/s)" if "solve_whole_dictionary" in split else ""))
 
     results = {}
     tiles_for_psnr = [(0, 0, t, t), (side - t, side - t, t, t)]

@@ -12,7 +12,14 @@ their ratios, the SNR of T over the rows SPAMS solved for both, and the objectiv
 
     .venv/bin/python bench/bench_sparse.py --atoms 256 --patterns 138
     .venv/bin/python bench/bench_sparse.py --atoms 1024 --patterns 138 --samples 100
+    .venv/bin/python bench/bench_sparse.py --scale          # the Rose window's problem (below)
     .venv/bin/python bench/bench_sparse.py --smoke          # a few seconds (CI)
+
+--scale is the cathedral-scale problem: K = 1024 atoms learnt on a second slab, P = 138
+natural-light frames, window 9, delta = 0, 4.37 camera pixels per light pixel per axis (the Rose
+window's ratio), 128^2 camera pixels. Ours is also timed with working_set=False (every solve over
+all K atoms, the solver before column generation): same certified optimum, the objectives and SNR
+printed side by side.
 
 mu is the same map for both: 1.1 x the simulated transmittance (the benchmark compares
 solvers on identical problems; `mu="auto"` is the library's truth-free rule).
@@ -79,18 +86,37 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--samples", type=int, default=400, help="pixel-channels solved by SPAMS")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each timing (median reported)")
+    ap.add_argument("--illumination", choices=["gaussian", "natural"], default="gaussian",
+                    help="controlled Gaussian patterns, or natural-light frames (sim.natural_illumination)")
+    ap.add_argument("--scale", action="store_true", help="the cathedral-scale problem (see above)")
     _peers.add_common_arguments(ap)
     args = ap.parse_args(argv)
+    if args.scale:
+        args.camera, args.atoms, args.patterns, args.illumination = 128, 1024, 138, "natural"
+        args.light = int(round(args.camera / 4.37))
+        args.samples = min(args.samples, 200)
     if args.smoke:
         args.camera, args.light, args.atoms, args.samples, args.repeats = 16, 8, 32, 40, 1
     T = _peers.threads(args.threads)
 
     warnings.simplefilter("ignore", vitrail.VitrailWarning)
     g = vitrail.BandGeometry(camera_size=(args.camera,) * 2, light_size=(args.light,) * 2, window=9)
-    sample = sim.glass(g, channels=3, seed=1)
-    target = sim.glass(g, channels=3, seed=2)
-    D = vitrail.learn_dictionary(sample.ltm, atoms=args.atoms, shift=1, epsilon=0.02, seed=0, epochs=4)
-    L = sim.patterns("gaussian", args.patterns, light_size=g.light_size, channels=1, seed=3)
+    material = "heterogeneous" if args.scale else "default"
+    target = sim.glass(g, channels=3, seed=2, **({"material": material} if args.scale else {}))
+    if args.scale:
+        # As bench_scale.py: K atoms learnt on a second slab of the same material, no shifts.
+        side = 128
+        gs = vitrail.BandGeometry(camera_size=(side, side), light_size=(side // 4, side // 4), window=9)
+        sample = sim.glass(gs, channels=3, material=material, seed=1)
+        D = vitrail.learn_dictionary(sample.ltm, atoms=args.atoms, shift=0, epsilon=0.02, seed=0, epochs=4)
+    else:
+        sample = sim.glass(g, channels=3, seed=1)
+        D = vitrail.learn_dictionary(sample.ltm, atoms=args.atoms, shift=1, epsilon=0.02, seed=0, epochs=4)
+    if args.illumination == "natural":
+        frames = sim.natural_illumination(g.light_size, frames=args.patterns, seed=3)
+        L = np.asarray(frames[0] if isinstance(frames, tuple) else frames, np.float32)
+    else:
+        L = sim.patterns("gaussian", args.patterns, light_size=g.light_size, channels=1, seed=3)
     Y = sim.observe(target.ltm, L, noise=args.noise, seed=4)
     mu = (1.1 * target.transmittance).astype(np.float32)
     atoms = D.atoms.reshape(len(D.atoms), -1).astype(np.float64)  # K x nu
@@ -103,21 +129,27 @@ def main(argv=None):
         if truth[y, x, c].sum() > 0:
             picks.append((x, y, c))
 
-    def ours(prune):
-        return vitrail.recover_sparse(Y, L, g, D, mu=mu, shift=0, threads=T, prune=prune)
+    def ours(prune, working_set=True):
+        return vitrail.recover_sparse(Y, L, g, D, mu=mu, shift=0, threads=T, prune=prune, working_set=working_set)
 
     with _peers.PeerPool(T, peer_setup, (Y, L, g, atoms, mu, picks)) as pool:
         ctx = _peers.context(T, "spams")
         ours_s, est = _peers.median_time(lambda: ours(True), args.repeats)
         solves_s, full = _peers.median_time(lambda: ours(False), args.repeats)
+        whole_s, whole = _peers.median_time(lambda: ours(False, working_set=False), args.repeats)
         e2e_s, (codes, _) = _peers.median_time(lambda: pool.map(peer_end_to_end, range(len(picks))), args.repeats)
         solve_s, _ = _peers.median_time(lambda: pool.map(peer_solve_only, range(len(picks))), args.repeats)
         startup_s = pool.startup_s
     n = len(picks)
-    rate = dict(ours=n_pc / ours_s, ours_solves=n_pc / solves_s, spams=n / e2e_s, spams_solve=n / solve_s)
+    rate = dict(ours=n_pc / ours_s, ours_solves=n_pc / solves_s, ours_whole_dictionary=n_pc / whole_s,
+                spams=n / e2e_s, spams_solve=n / solve_s)
 
-    est, full = est.band(), full.band()
-    err_ours = err_full = err_spams = sig = 0.0
+    def fit(ltm):  # sum of squared residuals over every pixel-channel: the objective both solvers certify
+        return float(np.sum((Y.astype(np.float64) - ltm.relight_stack(L).astype(np.float64)) ** 2))
+
+    fit_ws, fit_whole = fit(full), fit(whole)
+    est, full, whole = est.band(), full.band(), whole.band()
+    err_ours = err_full = err_whole = err_spams = sig = 0.0
     obj_ours, obj_spams = [], []
     for (x, y, c), a in zip(picks, codes):
         Ln, A = design(g, L, atoms, x, y, c)
@@ -128,20 +160,30 @@ def main(argv=None):
         err_spams += ((tau * inside - t) ** 2).sum()
         err_ours += ((est[y, x, c].ravel() - t) ** 2).sum()
         err_full += ((full[y, x, c].ravel() - t) ** 2).sum()
+        err_whole += ((whole[y, x, c].ravel() - t) ** 2).sum()
         r = Y[:, y, x, c].astype(np.float64)
         obj_spams.append(float(np.sum((A @ a - r) ** 2)))
         obj_ours.append(float(np.sum((Ln.T @ full[y, x, c].ravel() - r) ** 2)))
     ex = (np.array(obj_ours) - np.array(obj_spams)) / np.maximum(np.array(obj_spams), 1e-30)
-    snr_ours, snr_full, snr_spams = (10 * np.log10(sig / e) for e in (err_ours, err_full, err_spams))
+    snr_ours, snr_full, snr_whole, snr_spams = (10 * np.log10(sig / e) for e in (err_ours, err_full, err_whole, err_spams))
+    truth_all = truth.astype(np.float64)
+    snr_all = {name: 10 * np.log10(np.sum(truth_all ** 2) / np.sum((b - truth_all) ** 2))
+               for name, b in (("working_set", full), ("whole_dictionary", whole))}
 
     v = ctx["versions"]
-    print(f"eq. (10) benchmark: {g}, K = {args.atoms}, P = {args.patterns}, {args.noise:.0%} noise,"
-          f" mu = 1.1 x transmittance")
+    print(f"eq. (10) benchmark: {g}, K = {args.atoms}, P = {args.patterns} {args.illumination} frames,"
+          f" {args.noise:.0%} noise, mu = 1.1 x transmittance")
     print(f"  {_peers.context_line(ctx)}")
     print(f"  vitrail.recover_sparse, {T} threads, end to end (Y, L -> compact codes): {rate['ours']:10,.0f}"
           f" pixel-channels/s (median of {args.repeats}: {ours_s:.2f} s for {n_pc})")
     print(f"  vitrail.recover_sparse, {T} threads, prune=False (solves, no compaction): {rate['ours_solves']:10,.0f}"
           f" pixel-channels/s ({solves_s:.2f} s)")
+    print(f"  vitrail.recover_sparse, {T} threads, prune=False, working_set=False (every solve over all K atoms):"
+          f" {rate['ours_whole_dictionary']:10,.0f} pixel-channels/s ({whole_s:.2f} s): the working set is"
+          f" {whole_s / solves_s:.2f}x faster; fit (sum of squared residuals) {fit_ws:.6e} vs {fit_whole:.6e},"
+          f" SNR of T over all rows {snr_all['working_set']:.2f} vs {snr_all['whole_dictionary']:.2f} dB")
+    print(f"  where the time goes (ours, end to end {ours_s:.2f} s): solves {solves_s:.2f} s, pruning and refit"
+          f" {max(0.0, ours_s - solves_s):.2f} s")
     print(f"  spams.lasso loop, {T} processes x numThreads=1, end to end (L_n D built + solved): {rate['spams']:10,.0f}"
           f" pixel-channels/s (median of {args.repeats}: {e2e_s:.2f} s for {len(picks)} sampled)")
     print(f"  spams.lasso loop, {T} processes x numThreads=1, solve only (designs built beforehand):"
@@ -155,6 +197,8 @@ def main(argv=None):
           f" (negative: ours lower); ours lower by >1e-3 on {int((ex < -1e-3).sum())}/{len(ex)}, higher by >1e-3 on {int((ex > 1e-3).sum())}")
     _peers.write_json(args.json, ctx, args=vars(args), geometry=str(g), pixel_channels=n_pc, samples=len(picks),
                       rates=rate, ratio=rate["ours"] / rate["spams"],
+                      working_set_speedup=whole_s / solves_s, fit_working_set=fit_ws, fit_whole_dictionary=fit_whole,
+                      snr_all_rows_db=snr_all, snr_whole_dictionary_db=snr_whole,
                       ratio_solves=rate["ours_solves"] / rate["spams_solve"], pool_startup_s=startup_s,
                       snr_ours_db=snr_ours, snr_ours_unpruned_db=snr_full, snr_spams_db=snr_spams,
                       median_objective_difference=float(np.median(ex)))
