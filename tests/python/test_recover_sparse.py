@@ -146,7 +146,8 @@ def test_joint_translations_beat_averaging_when_well_determined(material):
 
 def test_working_set_reaches_the_whole_dictionarys_optimum():
     """Column generation (the default past 384 atoms) against solves over all atoms: the same
-    certified optimum under natural light (objectives equal to the tolerance), whatever mu."""
+    certified optimum under natural light (objectives equal to the tolerance), whatever mu, per
+    channel (eq. 10) and coupled (eq. 12)."""
     g = vitrail.BandGeometry(camera_size=(24, 24), light_size=(8, 8), window=9)
     sample = sim.glass(g, channels=3, material="heterogeneous", seed=5)
     target = sim.glass(g, channels=3, material="heterogeneous", seed=6)
@@ -159,12 +160,12 @@ def test_working_set_reaches_the_whole_dictionarys_optimum():
     L = np.asarray(frames[0] if isinstance(frames, tuple) else frames, np.float32)
     Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
     energy = float(np.sum(Y.astype(np.float64) ** 2))
-    for mu in ("auto", (1.1 * target.transmittance).astype(np.float32)):
+    for mu, coupled in (("auto", False), ((1.1 * target.transmittance).astype(np.float32), False), ("auto", True)):
         fits = {}
         for ws in (True, False):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", vitrail.VitrailWarning)
-                ltm = vitrail.recover_sparse(Y, L, g, D, mu, prune=False, working_set=ws, threads=2)
+                ltm = vitrail.recover_sparse(Y, L, g, D, mu, prune=False, working_set=ws, coupled=coupled, threads=2)
             assert ltm.metadata["solver_failures"] == 0
             assert ltm.metadata["max_kkt_violation"] <= 1e-8
             residual = Y.astype(np.float64) - ltm.relight_stack(L).astype(np.float64)
@@ -172,6 +173,6 @@ def test_working_set_reaches_the_whole_dictionarys_optimum():
         (f_ws, a), (f_all, b) = fits[True], fits[False]
         # Both certified to 1e-8 of the scale: the objectives agree far below the data's energy
         # (float32 code weights limit the comparison, not the solvers).
-        assert abs(f_ws - f_all) <= 1e-5 * energy, (mu if isinstance(mu, str) else "map", f_ws, f_all)
+        assert abs(f_ws - f_all) <= 1e-5 * energy, (mu if isinstance(mu, str) else "map", coupled, f_ws, f_all)
         band_a, band_b = a.band().astype(np.float64), b.band().astype(np.float64)
         assert 10 * np.log10(np.sum(band_b ** 2) / np.sum((band_a - band_b) ** 2)) > 30
