@@ -91,7 +91,7 @@ void L1BallSolver::allocate() {
     cacheCols_ = std::min(K, std::max(want, cap_ + 8 + kColumnBatch));
     cache_.resize(K, cacheCols_);
     batchOut_.resize(K, kColumnBatch);
-    batchW_.resize(groups_ * nu_, kColumnBatch);
+    batchW_.resize(groups_ * nu_, std::max(kColumnBatch, groups_));  // replaceAtom uses one column per group
     slotOf_.assign(K, -1);
     slotAtom_.assign(cacheCols_, -1);
     slotStamp_.assign(cacheCols_, 0);
