@@ -155,19 +155,17 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         conditioned under natural light whose channels differ, at the cost of colour in the
         incident light.
 
-        When to choose which (measured: 32x32 heterogeneous slab, K = 256 learnt on another slab,
-        105 frames of the bundled "sunrise" HDRI behind a south window, 1% noise, red channel's
-        detail cut to 15% so its window Grams are ~100x worse conditioned; SNR of the transport
-        of white light, ``examples/natural_light_demo.py --size 32``):
+        When to choose which (measured in ``docs/decisions.md``, "Eq. (10) or eq. (12)";
+        reproduce with ``examples/natural_light_demo.py --size 32``):
 
-        - glass that transports each colour channel on its own (eq. 10's premise): eq. (10)
-          7.5 dB, eq. (12) 7.2 dB. Eq. (10) is the exact model, keeps the incident light's colour
-          and is ~3x faster; but each channel is only as good as its own conditioning
-          (red 3.9 dB against green 9.6) and eq. (12) cannot rescue it (red 3.4).
+        - glass that transports each colour channel on its own (eq. 10's premise): the two are
+          about equal, and eq. (10) is the exact model, keeps the incident light's colour and is
+          faster (``bench/bench_speed_accuracy.py`` times both); but each channel is only as good
+          as its own conditioning, and eq. (12) cannot rescue a badly conditioned one.
         - spectrally uniform light (eq. 12's premise, Appendix: the glass transports the
-          luminance of the incident light to each output channel): eq. (10) -1.5 dB, eq. (12)
-          8.3 dB with every channel at 8.1-8.8 dB. Eq. (10) reads only its own light channel, so
-          the sky's colour and its differently conditioned channels go into T.
+          luminance of the incident light to each output channel): eq. (12) is far better and
+          even across channels; eq. (10) reads only its own light channel, so the sky's colour
+          and its differently conditioned channels go into T.
 
         Choose eq. (10) for controlled white light, or natural light whose channels are about
         equally well conditioned and whose colour must survive relighting; choose eq. (12) when
