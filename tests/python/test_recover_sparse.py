@@ -176,3 +176,9 @@ def test_working_set_reaches_the_whole_dictionarys_optimum():
         assert abs(f_ws - f_all) <= 1e-5 * energy, (mu if isinstance(mu, str) else "map", coupled, f_ws, f_all)
         band_a, band_b = a.band().astype(np.float64), b.band().astype(np.float64)
         assert 10 * np.log10(np.sum(band_b ** 2) / np.sum((band_a - band_b) ** 2)) > 30
+        if not coupled:
+            # The sets restart per row of windows: the same bits on one thread as on two.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", vitrail.VitrailWarning)
+                one = vitrail.recover_sparse(Y, L, g, D, mu, prune=False, working_set=True, threads=1)
+            assert np.array_equal(one.band(), a.band())
