@@ -172,6 +172,15 @@ void expectFeasible(const VectorXd& a, const VectorXd& mu, int groups) {
 
 VectorXd caps(int groups, double mu) { return VectorXd::Constant(groups, mu); }
 
+// rows × cols uniform [0, 1) draws, row by row (the order the tests' seeds were chosen with).
+MatrixXd uniformMatrix(int rows, int cols, std::mt19937& rng) {
+  std::uniform_real_distribution<double> u01;
+  MatrixXd m(rows, cols);
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < cols; ++j) m(i, j) = u01(rng);
+  return m;
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
@@ -590,11 +599,7 @@ TEST(L1BallFactored, BitIdenticalToFactoredGram) {
   std::uniform_real_distribution<double> u01;
   for (int groups : {1, 3}) {
     const int Kd = 60, nu = 9, P = 7;
-    MatrixXd D(Kd, nu), L(groups * nu, P);
-    for (int i = 0; i < Kd; ++i)
-      for (int j = 0; j < nu; ++j) D(i, j) = u01(rng);
-    for (int i = 0; i < groups * nu; ++i)
-      for (int j = 0; j < P; ++j) L(i, j) = u01(rng);
+    const MatrixXd D = uniformMatrix(Kd, nu, rng), L = uniformMatrix(groups * nu, P, rng);
     const MatrixXd G = L * L.transpose();
     const MatrixXd Q = L1BallSolver::factoredGram(D, G, groups);
     L1BallSolver full(Q, groups), lazy;
@@ -674,11 +679,10 @@ TEST(L1BallFactored, ReplaceAtomMatchesAFreshDictionary) {
   std::uniform_real_distribution<double> u01;
   for (int groups : {1, 3}) {
     const int Kd = 48, nu = 16, P = 30;
-    MatrixXd full(Kd, nu), L(groups * nu, P);
-    for (int i = 0; i < Kd; ++i)
-      for (int j = 0; j < nu; ++j) full(i, j) = u01(rng) * (u01(rng) < 0.5);
-    for (int i = 0; i < groups * nu; ++i)
-      for (int j = 0; j < P; ++j) L(i, j) = u01(rng);
+    // Sparse atoms: half their cells zero.
+    const MatrixXd full = uniformMatrix(Kd, nu, rng).cwiseProduct(
+        uniformMatrix(Kd, nu, rng).unaryExpr([](double v) { return v < 0.5 ? 1.0 : 0.0; }));
+    const MatrixXd L = uniformMatrix(groups * nu, P, rng);
     const MatrixXd G = L * L.transpose();
     MatrixXd partial = full;
     partial.bottomRows(Kd / 2).setZero();
