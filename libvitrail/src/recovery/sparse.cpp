@@ -190,7 +190,6 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   for (std::size_t r = 0; r < designPanels.size(); ++r)
     designPanels[r].assign(configs[r].design.data(), configs[r].design.rows(), configs[r].design.cols(),
                            configs[r].design.rows());
-  detail::AtomWorkingSet noSet;
   std::vector<Workspace> work(nthreads);
   for (auto& w : work) {
     w.solvers.resize(R);
@@ -259,9 +258,9 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
           for (int c = 0; c < C; ++c) {
             // Channels sharing a plane share the window, and so the solver's column cache.
             WindowData& wd = windowData(w, grp.anchor.x + cfg.cx, grp.anchor.y + cfg.cy, c);
-            detail::AtomWorkingSet& set = useSet ? w.sets[std::size_t(c) * R + r] : noSet;
-            if (useSet)
-              set.beginWindow(wd.gram);
+            detail::AtomWorkingSet* set = useSet ? &w.sets[std::size_t(c) * R + r] : nullptr;
+            if (set)
+              set->beginWindow(wd.gram);
             else if (loaded != &wd.gram)
               solver.computeWindow(wd.gram);
             loaded = &wd.gram;
@@ -292,8 +291,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 w.gramMasked.setZero(stacked.rows(), stacked.rows());
                 w.gramMasked.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
                 w.gramMasked.triangularView<Eigen::StrictlyUpper>() = w.gramMasked.transpose();
-                if (useSet)
-                  set.setGram(w.gramMasked);
+                if (set)
+                  set->setGram(w.gramMasked);
                 else
                   solver.computeWindow(w.gramMasked);
               }
@@ -302,11 +301,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               Eigen::VectorXd& prev = w.previous[std::size_t(c) * R + r];
               w.alpha = prev;
               SolverInfo info;
-              if (useSet) {
-                info = set.solve(w.bs, w.muv, w.alpha, opt.warmStart);
-                if (set.usedFallback()) ++fallbacks;
-                localKkt = std::max(localKkt, set.kktViolation());
-                if (!allFinite) set.setGram(wd.gram);
+              if (set) {
+                info = set->solve(w.bs, w.muv, w.alpha, opt.warmStart);
+                if (set->usedFallback()) ++fallbacks;
+                localKkt = std::max(localKkt, set->kktViolation());
+                if (!allFinite) set->setGram(wd.gram);
               } else {
                 for (int s = 0; s < S; ++s)
                   w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.bs.segment(std::int64_t(s) * nus, nus);

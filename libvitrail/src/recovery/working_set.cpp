@@ -52,6 +52,13 @@ void AtomWorkingSet::clear() {
   used_.clear();
 }
 
+void AtomWorkingSet::supportOf(const Eigen::VectorXd& alpha) {
+  keep_.clear();
+  for (int s = 0; s < S_; ++s)
+    for (int k = 0; k < K_; ++k)
+      if (alpha[std::int64_t(s) * K_ + k] > 0) keep_.push_back(k);
+}
+
 void AtomWorkingSet::rebuild(const std::vector<int>& keep) {
   for (int k : atoms_) slotOf_[k] = -1;
   atoms_.clear();
@@ -115,10 +122,7 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
       for (int k = 0; k < K_ && fits; ++k)
         if (alpha[std::int64_t(s) * K_ + k] > 0) fits = add(k);
     if (!fits) {
-      keep_.clear();
-      for (int s = 0; s < S_; ++s)
-        for (int k = 0; k < K_; ++k)
-          if (alpha[std::int64_t(s) * K_ + k] > 0) keep_.push_back(k);
+      supportOf(alpha);
       keep_.insert(keep_.end(), used_.begin(), used_.end());
       rebuild(keep_);
     }
@@ -184,10 +188,7 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
     for (int i = 0; i < join && fits; ++i) fits = add(violators_[i].second);
     if (!fits) {
       // Full: keep this solution's atoms and the violators (the window's other codes are refound).
-      keep_.clear();
-      for (int s = 0; s < S_; ++s)
-        for (int k = 0; k < K_; ++k)
-          if (alpha[std::int64_t(s) * K_ + k] > 0) keep_.push_back(k);
+      supportOf(alpha);
       for (int i = 0; i < join; ++i) keep_.push_back(violators_[i].second);
       rebuild(keep_);
     }

@@ -57,6 +57,7 @@ class AtomWorkingSet {
  private:
   bool add(int k);
   void rebuild(const std::vector<int>& keep);
+  void supportOf(const Eigen::VectorXd& alpha);  // keep_ = the atoms alpha uses (any slot)
   void sync();
 
   const Eigen::MatrixXd* design_ = nullptr;
