@@ -5,18 +5,14 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <cstring>
 #include <limits>
 #include <mutex>
 #include <sstream>
 #include <type_traits>
 #include <vector>
 
-#if defined(__AVX2__) && defined(__F16C__) && defined(__FMA__)
-#include <immintrin.h>
-#define VITRAIL_HAVE_F16C 1
-#endif
-
+#include "kernels.h"
+#include "light_planes.h"
 #include "vitrail/model/parallel.h"
 #include "vitrail/relight/relight.h"
 
@@ -24,188 +20,9 @@ namespace vitrail {
 
 namespace {
 
-// ---- IEEE half precision --------------------------------------------------------------------
-
-inline std::uint16_t toHalf(float f) {
-#ifdef VITRAIL_HAVE_F16C
-  return std::uint16_t(_cvtss_sh(f, _MM_FROUND_TO_NEAREST_INT));
-#else
-  // Round to nearest even; weights here are finite and non-negative or small signed values.
-  std::uint32_t x;
-  std::memcpy(&x, &f, 4);
-  const std::uint32_t sign = (x >> 16) & 0x8000u;
-  x &= 0x7fffffffu;
-  if (x >= 0x47800000u) return std::uint16_t(sign | 0x7c00u);  // overflow -> inf
-  if (x < 0x38800000u) {                                          // subnormal or zero
-    if (x < 0x33000000u) return std::uint16_t(sign);
-    const std::uint32_t m = (x & 0x7fffffu) | 0x800000u;
-    const int shift = 126 - int(x >> 23);
-    std::uint32_t h = m >> (shift + 1);
-    const std::uint32_t rem = m & ((1u << (shift + 1)) - 1), half = 1u << shift;
-    if (rem > half || (rem == half && (h & 1u))) ++h;
-    return std::uint16_t(sign | h);
-  }
-  std::uint32_t h = ((x - 0x38000000u) >> 13);
-  const std::uint32_t rem = x & 0x1fffu;
-  if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h;
-  return std::uint16_t(sign | h);
-#endif
-}
-
-inline float fromHalf(std::uint16_t h) {
-#ifdef VITRAIL_HAVE_F16C
-  return _cvtsh_ss(h);
-#else
-  const std::uint32_t sign = std::uint32_t(h & 0x8000u) << 16;
-  std::uint32_t e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
-  if (e == 0) {
-    if (m == 0) {
-      x = sign;
-    } else {  // subnormal
-      e = 127 - 15 + 1;
-      while (!(m & 0x400u)) { m <<= 1; --e; }
-      x = sign | (e << 23) | ((m & 0x3ffu) << 13);
-    }
-  } else if (e == 31) {
-    x = sign | 0x7f800000u | (m << 13);
-  } else {
-    x = sign | ((e + 127 - 15) << 23) | (m << 13);
-  }
-  float f;
-  std::memcpy(&f, &x, 4);
-  return f;
-#endif
-}
-
-// ---- dot products ---------------------------------------------------------------------------
-
-inline float dot(const float* a, const float* b, int n) {
-  float acc = 0.f;
-#pragma omp simd reduction(+ : acc)
-  for (int i = 0; i < n; ++i) acc += a[i] * b[i];
-  return acc;
-}
-
-#ifdef VITRAIL_HAVE_F16C
-inline float hsum(__m256 v) {
-  __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
-  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-  s = _mm_add_ss(s, _mm_movehdup_ps(s));
-  return _mm_cvtss_f32(s);
-}
-#endif
-
-#ifdef VITRAIL_HAVE_F16C
-// Rows padded to whole 8-float vectors (n % 8 == 0): four independent FMA chains hide latency.
-inline float dotPadded(const float* a, const float* b, int n) {
-  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
-  int i = 0;
-  for (; i + 32 <= n; i += 32) {
-    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
-    v1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
-    v2 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
-    v3 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
-  }
-  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
-  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
-}
-inline __m256 loadHalf(const std::uint16_t* a) {
-  return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a)));
-}
-inline float dotPadded(const std::uint16_t* a, const float* b, int n) {
-  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
-  int i = 0;
-  for (; i + 32 <= n; i += 32) {
-    v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
-    v1 = _mm256_fmadd_ps(loadHalf(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
-    v2 = _mm256_fmadd_ps(loadHalf(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
-    v3 = _mm256_fmadd_ps(loadHalf(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
-  }
-  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
-  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
-}
-#endif
-
-inline float dot(const std::uint16_t* a, const float* b, int n) {
-  int i = 0;
-  float acc = 0.f;
-#ifdef VITRAIL_HAVE_F16C
-  __m256 v = _mm256_setzero_ps();
-  for (; i + 8 <= n; i += 8)
-    v = _mm256_fmadd_ps(_mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a + i))),
-                        _mm256_loadu_ps(b + i), v);
-  acc = hsum(v);
-#endif
-  for (; i < n; ++i) acc += fromHalf(a[i]) * b[i];
-  return acc;
-}
-
-// Dot of an 8-bit code row with a window of nvec·8 floats (the window's tail past ν is zero, so
-// the bytes read past the row's end, from the next row or the buffer's slack, add nothing).
-inline float dotCodes(const std::uint8_t* a, const float* b, int nvec) {
-#ifdef VITRAIL_HAVE_F16C
-  __m256 v0 = _mm256_setzero_ps(), v1 = v0;
-  int i = 0;
-  const auto load = [&](int k) {
-    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a + 8 * k))));
-  };
-  for (; i + 2 <= nvec; i += 2) {
-    v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
-    v1 = _mm256_fmadd_ps(load(i + 1), _mm256_loadu_ps(b + 8 * i + 8), v1);
-  }
-  if (i < nvec) v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
-  return hsum(_mm256_add_ps(v0, v1));
-#else
-  float acc = 0.f;
-  for (int i = 0; i < nvec * 8; ++i) acc += float(a[i]) * b[i];
-  return acc;
-#endif
-}
-
-#ifdef VITRAIL_HAVE_F16C
-inline __m256 loadWeights(const float* a) { return _mm256_loadu_ps(a); }
-inline __m256 loadWeights(const std::uint16_t* a) { return loadHalf(a); }
-inline __m256 loadWeights(const std::uint8_t* a) {
-  return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a))));
-}
-// Dot of a row with a window held in NV registers (loaded once for all the rows of an anchor).
-template <int NV, class W>
-inline float dotWindow(const W* a, const __m256* win) {
-  __m256 acc0 = _mm256_setzero_ps(), acc1 = acc0;
-  for (int i = 0; i + 1 < NV; i += 2) {
-    acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * i), win[i], acc0);
-    acc1 = _mm256_fmadd_ps(loadWeights(a + 8 * i + 8), win[i + 1], acc1);
-  }
-  if (NV % 2) acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * (NV - 1)), win[NV - 1], acc0);
-  return hsum(_mm256_add_ps(acc0, acc1));
-}
-#endif
-
-// ---- light handling -------------------------------------------------------------------------
-
-void checkLight(const BandGeometry& g, int C, Coupling coupling, ConstImageView light, const char* who) {
-  require(light.data != nullptr || light.count() == 0, who, ": light has no data");
-  require(light.width == g.light().width && light.height == g.light().height, who, ": light is ", light.width,
-          "x", light.height, " but the LTM's light plane is ", g.light().width, "x", g.light().height);
-  require(light.channels == C || light.channels == 1, who, ": light has ", light.channels,
-          " channel(s); expected ", C, " or 1");
-  (void)coupling;
-}
-
-// Light channel planes `[C_l][H_l + 2 pad][W_l + 2 pad]`, zero outside the light plane.
-void padLight(ConstImageView light, int pad, std::vector<float>& out, int& stride) {
-  stride = light.width + 2 * pad;
-  const std::size_t planeSize = std::size_t(stride) * (light.height + 2 * pad);
-  out.assign(planeSize * light.channels, 0.f);
-  for (int c = 0; c < light.channels; ++c) {
-    float* dst = out.data() + planeSize * c;
-    for (int v = 0; v < light.height; ++v) {
-      const float* src = light.pixel(v, 0) + c;
-      float* row = dst + std::size_t(v + pad) * stride + pad;
-      for (int u = 0; u < light.width; ++u) row[u] = src[std::size_t(u) * light.channels];
-    }
-  }
-}
+using namespace relight_kernels;
+using detail::checkLight;
+using detail::PaddedLight;
 
 // Every p×p patch whose top-left (padded coordinates) is (i, j), for i < dh, j < dw, laid out
 // as a (dh dw) × q row-major matrix (q ≥ p², the tail zero).
@@ -218,15 +35,6 @@ void patchMatrix(const float* plane, int stride, int dw, int dh, int p, std::siz
       for (std::size_t k = std::size_t(p) * p; k < q; ++k) dst[k] = 0.f;
     }
   });
-}
-
-// Dot of a row with a window, both `n` floats long (n a multiple of 8 takes the SIMD kernel).
-template <class W>
-inline float rowDot(const W* row, const float* window, int n) {
-#ifdef VITRAIL_HAVE_F16C
-  if (n % 8 == 0) return dotPadded(row, window, n);
-#endif
-  return dot(row, window, n);
 }
 
 using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -351,7 +159,8 @@ struct PreparedRelighter::Impl {
   std::vector<PlaneTerm> planeTerms;
 
   mutable std::mutex mutex;
-  mutable std::vector<float> padded, patches, products;
+  mutable PaddedLight padded;
+  mutable std::vector<float> patches, products;
   mutable std::vector<float> windows;  // Band: per thread, C_l windows of rowWidth floats + C_l sums
 
   std::size_t bytes() const {
@@ -419,7 +228,7 @@ struct PreparedRelighter::Impl {
   void prepareBasis(const Ltm& t, double tolerance);
   void preparePlanes(const Ltm& t);
   void estimateCosts(const Ltm& t, int lightChannels, int rankGuess);
-  void relightOutside(const std::vector<float>& planes, int stride, int Cl, ImageView out) const;
+  void relightOutside(const PaddedLight& planes, int Cl, ImageView out) const;
 };
 
 void PreparedRelighter::Impl::prepareBand(const Ltm& t) {
@@ -676,14 +485,14 @@ void PreparedRelighter::Impl::estimateCosts(const Ltm& t, int Cl, int rankGuess)
   }
 }
 
-void PreparedRelighter::Impl::relightOutside(const std::vector<float>& planes, int stride, int Cl, ImageView out) const {
-  const std::size_t planeSize = std::size_t(stride) * (g.light().height + 2 * h);
+void PreparedRelighter::Impl::relightOutside(const PaddedLight& planes, int Cl, ImageView out) const {
+  const int stride = planes.stride;
   for (const OutsideRows& o2 : outside) {
     float* dst = out.pixel(o2.y, o2.x);
     for (int c = 0; c < C; ++c) {
       float acc = 0.f;
       for (int s = 0; s < S; ++s) {
-        const float* plane = planes.data() + planeSize * lightChannel(Cl, c, s);
+        const float* plane = planes.plane(lightChannel(Cl, c, s));
         const float* wts = o2.weights.data() + (std::size_t(c) * S + s) * nu;
         for (int i = 0; i < w; ++i)
           for (int j = 0; j < w; ++j) {
@@ -823,7 +632,7 @@ Image PreparedRelighter::relight(ConstImageView light) const {
 
 void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
   const Impl& m = *impl_;
-  checkLight(m.g, m.C, Coupling::PerChannel, light, "PreparedRelighter.relight");
+  checkLight(m.g, m.C, light, "PreparedRelighter.relight");
   const Size2 cam = m.g.camera(), lp = m.g.light();
   require(out.width == cam.width && out.height == cam.height && out.channels == m.C, "PreparedRelighter.relight: output is ",
           out.width, "x", out.height, "x", out.channels, ", expected ", cam.width, "x", cam.height, "x", m.C);
@@ -831,9 +640,8 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
 
   std::lock_guard<std::mutex> lock(m.mutex);
   const int Cl = light.channels, C = m.C, S = m.S, w = m.w;
-  int stride = 0;
-  padLight(light, m.h, m.padded, stride);
-  const std::size_t planeSize = std::size_t(stride) * (lp.height + 2 * m.h);
+  padLight(light, m.h, m.padded);
+  const int stride = m.padded.stride;
   const bool half = m.precision == RelightPrecision::Float16;
 
   if (m.path == RelightPath::Band) {
@@ -857,7 +665,7 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
           continue;
         }
         for (int lc = 0; lc < Cl; ++lc) {
-          const float* src = m.padded.data() + planeSize * lc + std::size_t(v) * stride + u;  // window top-left
+          const float* src = m.padded.plane(lc) + std::size_t(v) * stride + u;  // window top-left
           float* dst = win + std::size_t(lc) * q;
           for (int e = 0; e < n; ++e) dst[e] = src[cells[e]];
           for (int e = n; e < qa; ++e) dst[e] = 0.f;
@@ -916,7 +724,7 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
     m.patches.resize(std::size_t(Ml) * m.nu);
     m.products.resize(std::size_t(Ml) * r * Cl);
     for (int lc = 0; lc < Cl; ++lc) {
-      patchMatrix(m.padded.data() + planeSize * lc, stride, lp.width, lp.height, w, std::size_t(m.nu), m.patches.data(),
+      patchMatrix(m.padded.plane(lc), stride, lp.width, lp.height, w, std::size_t(m.nu), m.patches.data(),
                   m.threads);
       gemm(m.patches.data(), m.basisT.data(), m.products.data() + std::size_t(Ml) * r * lc, Ml, m.nu, r, m.threads);
     }
@@ -944,7 +752,7 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
     m.patches.resize(Ma * nud);
     m.products.resize(Ma * Ku * Cl);
     for (int lc = 0; lc < Cl && Ku > 0; ++lc) {
-      patchMatrix(m.padded.data() + planeSize * lc, stride, Wa, Ha, m.wd, std::size_t(nud), m.patches.data(), m.threads);
+      patchMatrix(m.padded.plane(lc), stride, Wa, Ha, m.wd, std::size_t(nud), m.patches.data(), m.threads);
       gemm(m.patches.data(), m.atomsT.data(), m.products.data() + Ma * Ku * lc, std::int64_t(Ma), nud, Ku, m.threads);
     }
     parallelFor(0, cam.height, m.threads, [&](std::int64_t yy, int) {
@@ -967,7 +775,7 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
       }
     });
   }
-  if (!m.outside.empty()) m.relightOutside(m.padded, stride, Cl, out);
+  if (!m.outside.empty()) m.relightOutside(m.padded, Cl, out);
   for (std::size_t p : m.blind) std::fill_n(out.data + p * C, C, 0.f);
 }
 

@@ -3,48 +3,14 @@
 
 #include <vector>
 
+#include "light_planes.h"
 #include "vitrail/model/parallel.h"
 
 namespace vitrail {
 
 namespace {
 
-void checkLight(const Ltm& ltm, ConstImageView light, const char* who) {
-  const BandGeometry& g = ltm.geometry();
-  require(light.data != nullptr || light.count() == 0, who, ": light has no data");
-  require(light.width == g.light().width && light.height == g.light().height, who, ": light is ", light.width,
-          "x", light.height, " but the LTM's light plane is ", g.light().width, "x", g.light().height);
-  require(light.channels == ltm.channels() || light.channels == 1, who, ": light has ", light.channels,
-          " channel(s); expected ", ltm.channels(), " or 1");
-  require(ltm.coupling() != Coupling::Coupled || light.channels == ltm.channels() || light.channels == 1, who,
-          ": a colour-coupled LTM needs ", ltm.channels(), " light channels");
-}
-
-// Light as planes `[C_l][H_l + 2h][W_l + 2h]`, zero-padded by the half window so that every
-// window is a plain contiguous block and structural zeros cost nothing.
-struct PaddedPlanes {
-  int pad = 0, width = 0, height = 0, channels = 0;
-  std::vector<float> data;
-  const float* plane(int c) const { return data.data() + std::size_t(c) * width * height; }
-};
-
-PaddedPlanes padLight(ConstImageView light, int pad) {
-  PaddedPlanes p;
-  p.pad = pad;
-  p.width = light.width + 2 * pad;
-  p.height = light.height + 2 * pad;
-  p.channels = light.channels;
-  p.data.assign(std::size_t(p.width) * p.height * p.channels, 0.f);
-  for (int c = 0; c < light.channels; ++c) {
-    float* dst = p.data.data() + std::size_t(c) * p.width * p.height;
-    for (int v = 0; v < light.height; ++v) {
-      const float* src = light.pixel(v, 0) + c;
-      float* row = dst + std::size_t(v + pad) * p.width + pad;
-      for (int u = 0; u < light.width; ++u) row[u] = src[std::size_t(u) * light.channels];
-    }
-  }
-  return p;
-}
+using detail::PaddedLight;
 
 inline float windowDot(const float* weights, const float* plane, int stride, int w) {
   float acc = 0.f;
@@ -58,7 +24,7 @@ inline float windowDot(const float* weights, const float* plane, int stride, int
 
 // Coded rows (eqs. 8, 11): y = sum_t weight_t * (shifted atom_t . light window), straight from
 // the codes; s terms cost s w_d^2 multiply-adds, and no band is ever decoded.
-void relightCoded(const Ltm& ltm, const PaddedPlanes& planes, ImageView out, int threads) {
+void relightCoded(const Ltm& ltm, const PaddedLight& planes, ImageView out, int threads) {
   const BandGeometry& g = ltm.geometry();
   const AtomSet& atoms = ltm.atoms();
   const int wd = atoms.window, o = ltm.atomOffset(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
@@ -79,14 +45,14 @@ void relightCoded(const Ltm& ltm, const PaddedPlanes& planes, ImageView out, int
             // Top-left window cell of the shifted atom, in padded light coordinates.
             const int u0 = a.x + o + e->dx, v0 = a.y + o + e->dy;
             if (inside) {
-              acc += e->weight * windowDot(atom, plane + std::size_t(v0) * planes.width + u0, planes.width, wd);
+              acc += e->weight * windowDot(atom, plane + std::size_t(v0) * planes.stride + u0, planes.stride, wd);
             } else {
               float dot = 0.f;
               for (int i = 0; i < wd; ++i)
                 for (int j = 0; j < wd; ++j) {
                   const int u = u0 + j - h, v = v0 + i - h;  // unpadded light coordinates
                   if (u < 0 || v < 0 || u >= Wl || v >= Hl) continue;
-                  dot += atom[i * wd + j] * plane[std::size_t(v + h) * planes.width + u + h];
+                  dot += atom[i * wd + j] * plane[std::size_t(v + h) * planes.stride + u + h];
                 }
               acc += e->weight * dot;
             }
@@ -101,7 +67,7 @@ void relightCoded(const Ltm& ltm, const PaddedPlanes& planes, ImageView out, int
 }  // namespace
 
 void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
-  checkLight(ltm, light, "relight");
+  detail::checkLight(ltm.geometry(), ltm.channels(), light, "relight");
   const BandGeometry& g = ltm.geometry();
   require(out.width == g.camera().width && out.height == g.camera().height && out.channels == ltm.channels(),
           "relight: output is ", out.width, "x", out.height, "x", out.channels, ", expected ", g.camera().width,
@@ -109,7 +75,8 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   const int w = g.window(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
   // Some windows reach further than h outside the plane only with wild affine maps; clamp
   // the anchor into the padded range and treat such windows cell by cell.
-  const PaddedPlanes planes = padLight(light, h);
+  PaddedLight planes;
+  detail::padLight(light, h, planes);
   if (ltm.kind() == LtmKind::Coded) return relightCoded(ltm, planes, out, threads);
   const int nu = g.nu();
   parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
@@ -126,14 +93,14 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
           const float* plane = planes.plane(lc);
           if (inside) {
             // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
-            acc += windowDot(wts + s * nu, plane + std::size_t(a.y) * planes.width + a.x, planes.width, w);
+            acc += windowDot(wts + s * nu, plane + std::size_t(a.y) * planes.stride + a.x, planes.stride, w);
           } else {
             for (int i = 0; i < w; ++i)
               for (int j = 0; j < w; ++j) {
                 const std::int64_t m = g.lightIndex(a, i, j);
                 if (m < 0) continue;
                 const int u = int(m % g.light().width), v = int(m / g.light().width);
-                acc += wts[s * nu + i * w + j] * plane[std::size_t(v + h) * planes.width + u + h];
+                acc += wts[s * nu + i * w + j] * plane[std::size_t(v + h) * planes.stride + u + h];
               }
           }
         }

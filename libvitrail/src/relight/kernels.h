@@ -1,0 +1,184 @@
+// SPDX-License-Identifier: Apache-2.0
+/// \file
+/// \brief The relighters' inner kernels: IEEE half conversion and dot products of a row of weights
+/// (float32, float16 or 8-bit codes) with a light window, AVX2/FMA/F16C where the build targets
+/// them (x86-64-v3), portable loops otherwise. Internal to libvitrail/src/relight.
+#pragma once
+
+#include <cstdint>
+#include <cstring>
+
+#if defined(__AVX2__) && defined(__F16C__) && defined(__FMA__)
+#include <immintrin.h>
+#define VITRAIL_HAVE_F16C 1
+#endif
+
+namespace vitrail::relight_kernels {
+
+// ---- IEEE half precision --------------------------------------------------------------------
+
+inline std::uint16_t toHalf(float f) {
+#ifdef VITRAIL_HAVE_F16C
+  return std::uint16_t(_cvtss_sh(f, _MM_FROUND_TO_NEAREST_INT));
+#else
+  // Round to nearest even; weights here are finite and non-negative or small signed values.
+  std::uint32_t x;
+  std::memcpy(&x, &f, 4);
+  const std::uint32_t sign = (x >> 16) & 0x8000u;
+  x &= 0x7fffffffu;
+  if (x >= 0x47800000u) return std::uint16_t(sign | 0x7c00u);  // overflow -> inf
+  if (x < 0x38800000u) {                                          // subnormal or zero
+    if (x < 0x33000000u) return std::uint16_t(sign);
+    const std::uint32_t m = (x & 0x7fffffu) | 0x800000u;
+    const int shift = 126 - int(x >> 23);
+    std::uint32_t h = m >> (shift + 1);
+    const std::uint32_t rem = m & ((1u << (shift + 1)) - 1), half = 1u << shift;
+    if (rem > half || (rem == half && (h & 1u))) ++h;
+    return std::uint16_t(sign | h);
+  }
+  std::uint32_t h = ((x - 0x38000000u) >> 13);
+  const std::uint32_t rem = x & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h;
+  return std::uint16_t(sign | h);
+#endif
+}
+
+inline float fromHalf(std::uint16_t h) {
+#ifdef VITRAIL_HAVE_F16C
+  return _cvtsh_ss(h);
+#else
+  const std::uint32_t sign = std::uint32_t(h & 0x8000u) << 16;
+  std::uint32_t e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  if (e == 0) {
+    if (m == 0) {
+      x = sign;
+    } else {  // subnormal
+      e = 127 - 15 + 1;
+      while (!(m & 0x400u)) { m <<= 1; --e; }
+      x = sign | (e << 23) | ((m & 0x3ffu) << 13);
+    }
+  } else if (e == 31) {
+    x = sign | 0x7f800000u | (m << 13);
+  } else {
+    x = sign | ((e + 127 - 15) << 23) | (m << 13);
+  }
+  float f;
+  std::memcpy(&f, &x, 4);
+  return f;
+#endif
+}
+
+// ---- dot products ---------------------------------------------------------------------------
+
+inline float dot(const float* a, const float* b, int n) {
+  float acc = 0.f;
+#pragma omp simd reduction(+ : acc)
+  for (int i = 0; i < n; ++i) acc += a[i] * b[i];
+  return acc;
+}
+
+#ifdef VITRAIL_HAVE_F16C
+inline float hsum(__m256 v) {
+  __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  s = _mm_add_ss(s, _mm_movehdup_ps(s));
+  return _mm_cvtss_f32(s);
+}
+#endif
+
+#ifdef VITRAIL_HAVE_F16C
+// Rows padded to whole 8-float vectors (n % 8 == 0): four independent FMA chains hide latency.
+inline float dotPadded(const float* a, const float* b, int n) {
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
+  int i = 0;
+  for (; i + 32 <= n; i += 32) {
+    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+    v1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
+    v2 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
+    v3 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
+  }
+  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
+}
+inline __m256 loadHalf(const std::uint16_t* a) {
+  return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a)));
+}
+inline float dotPadded(const std::uint16_t* a, const float* b, int n) {
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0, v2 = v0, v3 = v0;
+  int i = 0;
+  for (; i + 32 <= n; i += 32) {
+    v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
+    v1 = _mm256_fmadd_ps(loadHalf(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
+    v2 = _mm256_fmadd_ps(loadHalf(a + i + 16), _mm256_loadu_ps(b + i + 16), v2);
+    v3 = _mm256_fmadd_ps(loadHalf(a + i + 24), _mm256_loadu_ps(b + i + 24), v3);
+  }
+  for (; i < n; i += 8) v0 = _mm256_fmadd_ps(loadHalf(a + i), _mm256_loadu_ps(b + i), v0);
+  return hsum(_mm256_add_ps(_mm256_add_ps(v0, v1), _mm256_add_ps(v2, v3)));
+}
+#endif
+
+inline float dot(const std::uint16_t* a, const float* b, int n) {
+  int i = 0;
+  float acc = 0.f;
+#ifdef VITRAIL_HAVE_F16C
+  __m256 v = _mm256_setzero_ps();
+  for (; i + 8 <= n; i += 8)
+    v = _mm256_fmadd_ps(_mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a + i))),
+                        _mm256_loadu_ps(b + i), v);
+  acc = hsum(v);
+#endif
+  for (; i < n; ++i) acc += fromHalf(a[i]) * b[i];
+  return acc;
+}
+
+// Dot of an 8-bit code row with a window of nvec·8 floats (the window's tail past ν is zero, so
+// the bytes read past the row's end, from the next row or the buffer's slack, add nothing).
+inline float dotCodes(const std::uint8_t* a, const float* b, int nvec) {
+#ifdef VITRAIL_HAVE_F16C
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0;
+  int i = 0;
+  const auto load = [&](int k) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a + 8 * k))));
+  };
+  for (; i + 2 <= nvec; i += 2) {
+    v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
+    v1 = _mm256_fmadd_ps(load(i + 1), _mm256_loadu_ps(b + 8 * i + 8), v1);
+  }
+  if (i < nvec) v0 = _mm256_fmadd_ps(load(i), _mm256_loadu_ps(b + 8 * i), v0);
+  return hsum(_mm256_add_ps(v0, v1));
+#else
+  float acc = 0.f;
+  for (int i = 0; i < nvec * 8; ++i) acc += float(a[i]) * b[i];
+  return acc;
+#endif
+}
+
+#ifdef VITRAIL_HAVE_F16C
+inline __m256 loadWeights(const float* a) { return _mm256_loadu_ps(a); }
+inline __m256 loadWeights(const std::uint16_t* a) { return loadHalf(a); }
+inline __m256 loadWeights(const std::uint8_t* a) {
+  return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a))));
+}
+// Dot of a row with a window held in NV registers (loaded once for all the rows of an anchor).
+template <int NV, class W>
+inline float dotWindow(const W* a, const __m256* win) {
+  __m256 acc0 = _mm256_setzero_ps(), acc1 = acc0;
+  for (int i = 0; i + 1 < NV; i += 2) {
+    acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * i), win[i], acc0);
+    acc1 = _mm256_fmadd_ps(loadWeights(a + 8 * i + 8), win[i + 1], acc1);
+  }
+  if (NV % 2) acc0 = _mm256_fmadd_ps(loadWeights(a + 8 * (NV - 1)), win[NV - 1], acc0);
+  return hsum(_mm256_add_ps(acc0, acc1));
+}
+#endif
+
+// Dot of a row with a window, both `n` floats long (n a multiple of 8 takes the SIMD kernel).
+template <class W>
+inline float rowDot(const W* row, const float* window, int n) {
+#ifdef VITRAIL_HAVE_F16C
+  if (n % 8 == 0) return dotPadded(row, window, n);
+#endif
+  return dot(row, window, n);
+}
+
+}  // namespace vitrail::relight_kernels
