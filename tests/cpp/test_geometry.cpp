@@ -57,6 +57,27 @@ TEST(BandGeometry, DefaultAnchorIsExactForManySizePairs) {
   for (int y : {0, 2490, 2491, 4911}) EXPECT_EQ(rose.anchor(0, y).y, exactAnchor(y, 4912, 986)) << y;
 }
 
+TEST(BandGeometry, AnchorRowEqualsAnchorForEveryRunAndMap) {
+  // The stepped default map against the divided one (ratios both ways, the Rose window's row), and
+  // the generic path (affine) against anchor(); runs starting mid-row; a run leaving the camera throws.
+  std::vector<BandGeometry> gs = {BandGeometry({7, 5}, {3, 11}, 3),     BandGeometry({3, 11}, {7, 5}, 3),
+                                  BandGeometry({1, 1}, {9, 4}, 3),      BandGeometry({31, 29}, {37, 23}, 5),
+                                  BandGeometry({7360, 3}, {1920, 2}, 9), BandGeometry({13, 17}, {5, 3}, 3)};
+  gs.push_back(BandGeometry({31, 29}, {37, 23}, 5, Affine2{{0.75, 0.1, 0.375, -0.2, 1.5, 4.5}}));
+  for (const BandGeometry& g : gs) {
+    const int W = g.camera().width;
+    std::vector<Anchor> row(std::size_t(W) + 1);
+    for (int y = 0; y < g.camera().height; ++y)
+      for (int x0 : {0, 1, W / 3, W - 1}) {
+        const int n = W - x0;
+        g.anchorRow(y, x0, n, row.data());
+        for (int i = 0; i < n; ++i) ASSERT_EQ(row[i], g.anchor(x0 + i, y)) << g.describe() << " x=" << x0 + i << " y=" << y;
+      }
+    EXPECT_THROW(g.anchorRow(0, 1, W, row.data()), OutOfRange);
+    EXPECT_THROW(g.anchorRow(g.camera().height, 0, 1, row.data()), OutOfRange);
+  }
+}
+
 TEST(BandGeometry, AnchorRunsWhenCameraFinerAndSpreadsWhenCoarser) {
   const BandGeometry fine({12, 4}, {3, 1}, 3);
   for (int x = 0; x < 12; ++x) EXPECT_EQ(fine.anchor(x, 0).x, x / 4);

@@ -7,8 +7,8 @@ import pytest
 import vitrail
 
 
-def random_coded(rng, camera, light, window, wd, K, channels, terms_per_row=3, coupled=False):
-    g = vitrail.BandGeometry(camera_size=camera, light_size=light, window=window)
+def random_coded(rng, camera, light, window, wd, K, channels, terms_per_row=3, coupled=False, affine=None):
+    g = vitrail.BandGeometry(camera_size=camera, light_size=light, window=window, affine=affine)
     atoms = rng.random((K, wd, wd)).astype(np.float32)
     atoms /= atoms.sum(axis=(1, 2), keepdims=True)
     S = channels if coupled else 1
@@ -38,6 +38,25 @@ def test_coded_relight_equals_decoded_relight(camera, light, coupled):
     b = dense.relight(light_img)
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(ltm.band(), dense.band())
+
+
+# Every kernel of the codes path: unshifted atoms whose window fills 2, 4, 7 or 11 vectors (the
+# window held in registers, the last vector masked), 11 × 11 atoms (16 vectors: the general
+# kernel), shifted atoms; affine maps whose anchors leave the plane (clipped windows); grey light.
+@pytest.mark.parametrize("window,wd", [(3, 3), (5, 5), (7, 7), (9, 9), (11, 11), (9, 7), (11, 5)])
+@pytest.mark.parametrize("affine", [None, (1.0, 0.0, -3.5, 0.0, 1.0, 2.25), (0.5, 0.25, -0.75, -0.125, 0.75, 1.5)])
+@pytest.mark.parametrize("light_channels", [3, 1])
+def test_every_codes_kernel_equals_the_decoded_band(window, wd, affine, light_channels):
+    rng = np.random.default_rng(window * 31 + wd)
+    camera, light = (23, 13), (11, 9)
+    g, ltm, _ = random_coded(rng, camera, light, window=window, wd=wd, K=40, channels=3, terms_per_row=7, affine=affine)
+    light_img = rng.random((light[1], light[0], light_channels)).astype(np.float32)
+    a = ltm.relight(light_img, threads=1)
+    b = ltm.decode().relight(light_img, threads=1)
+    assert np.abs(b).max() > 0
+    np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-6 * np.abs(b).max())
+    # Rows are split among threads by camera rows: the same bits on one thread or two.
+    np.testing.assert_array_equal(ltm.relight(light_img, threads=2), a)
 
 
 def test_decode_places_shifted_atom_by_convention():

@@ -205,6 +205,32 @@ Anchor BandGeometry::anchor(int x, int y) const {
   return {clampFloor(u) - lightOffset_.x, clampFloor(v) - lightOffset_.y};
 }
 
+void BandGeometry::anchorRow(int y, int x0, int n, Anchor* out) const {
+  if (n <= 0) return;
+  if (y < 0 || y >= camera_.height || x0 < 0 || n > camera_.width - x0)
+    throw OutOfRange(detail::concat("BandGeometry::anchorRow: camera pixels (", x0, "…", std::int64_t(x0) + n - 1,
+                                    ", ", y, ") outside ", camera_.width, "x", camera_.height));
+  if (kind_ != MapKind::Scaling) {
+    for (int i = 0; i < n; ++i) out[i] = anchor(x0 + i, y);
+    return;
+  }
+  // ax = ((2x + 1) W_l) div (2 W_c): the numerator grows by 2 W_l a pixel, so quotient and
+  // remainder step by (2 W_l) div (2 W_c) and its remainder, carrying once at most.
+  const std::int64_t den = 2 * std::int64_t(camera_.width), step = 2 * std::int64_t(light_.width);
+  const std::int64_t num = (2 * std::int64_t(x0) + 1) * light_.width, qs = step / den, rs = step % den;
+  std::int64_t q = num / den, r = num % den;
+  const int ay = int(((2 * std::int64_t(y) + 1) * light_.height) / (2 * std::int64_t(camera_.height)));
+  for (int i = 0; i < n; ++i) {
+    out[i] = {int(q), ay};
+    q += qs;
+    r += rs;
+    if (r >= den) {
+      r -= den;
+      ++q;
+    }
+  }
+}
+
 BandGeometry BandGeometry::withWindow(int window) const {
   BandGeometry g = *this;
   checkSizes(camera_, light_, window);

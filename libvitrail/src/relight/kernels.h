@@ -5,6 +5,7 @@
 /// them (x86-64-v3), portable loops otherwise. Internal to libvitrail/src/relight.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 
@@ -179,6 +180,73 @@ inline float rowDot(const W* row, const float* window, int n) {
   if (n % 8 == 0) return dotPadded(row, window, n);
 #endif
   return dot(row, window, n);
+}
+
+// ---- rows against a gathered window -----------------------------------------------------------
+
+// A p×p block of a plane (row stride `stride`) as p² contiguous floats, zero to `q` (≥ p²). Inline
+// vector copies: this runs once per anchor, as often as once per pixel, and a memcpy call per
+// window row cost more than the rows' dots.
+inline void gatherWindow(const float* topLeft, std::size_t stride, int p, int q, float* dst) {
+  for (int i = 0; i < p; ++i) {
+    const float* src = topLeft + i * stride;
+    float* out = dst + i * p;
+    int j = 0;
+#ifdef VITRAIL_HAVE_F16C
+    for (; j + 8 <= p; j += 8) _mm256_storeu_ps(out + j, _mm256_loadu_ps(src + j));
+#endif
+    for (; j < p; ++j) out[j] = src[j];
+  }
+  for (int k = p * p; k < q; ++k) dst[k] = 0.f;
+}
+
+#ifdef VITRAIL_HAVE_F16C
+// The first r (0..8) lanes of a vector, as a maskload mask.
+inline __m256i firstLanes(int r) {
+  alignas(32) static const std::int32_t bits[16] = {-1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0};
+  return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(bits + 8 - r));
+}
+// Lane sums of a·b, n floats each: a may end anywhere (its last partial vector is loaded masked,
+// nothing past a[n - 1] is touched), b is read in whole vectors (its tail past n is never used).
+inline __m256 dotLanes(const float* a, const float* b, int n) {
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0;
+  int i = 0;
+  for (; i + 16 <= n; i += 16) {
+    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+    v1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i + 8), _mm256_loadu_ps(b + i + 8), v1);
+  }
+  if (i + 8 <= n) {
+    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i), v0);
+    i += 8;
+  }
+  if (i < n) v1 = _mm256_fmadd_ps(_mm256_maskload_ps(a + i, firstLanes(n - i)), _mm256_loadu_ps(b + i), v1);
+  return _mm256_add_ps(v0, v1);
+}
+
+// Lane sums of a·window, the window held in NV registers (loaded once for all the rows that read
+// it); a is n = 8 (NV − 1) + r floats with r < 8 when Partial (its last vector loaded under
+// `lastMask` = firstLanes(r)), else 8 NV.
+template <int NV, bool Partial>
+inline __m256 dotLanesWindow(const float* a, const __m256* win, __m256i lastMask) {
+  constexpr int full = Partial ? NV - 1 : NV;
+  __m256 v0 = _mm256_setzero_ps(), v1 = v0;
+  for (int i = 0; i + 1 < full; i += 2) {
+    v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i), win[i], v0);
+    v1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i + 8), win[i + 1], v1);
+  }
+  if constexpr (full % 2 == 1) v0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * (full - 1)), win[full - 1], v0);
+  if constexpr (Partial) v1 = _mm256_fmadd_ps(_mm256_maskload_ps(a + 8 * full, lastMask), win[full], v1);
+  return _mm256_add_ps(v0, v1);
+}
+#endif
+
+// a·b over n floats; b readable to whole 8-float vectors, a only to n.
+inline float dotRow(const float* a, const float* b, int n) {
+#ifdef VITRAIL_HAVE_F16C
+  return hsum(dotLanes(a, b, n));
+#else
+  return dot(a, b, n);
+#endif
 }
 
 }  // namespace vitrail::relight_kernels

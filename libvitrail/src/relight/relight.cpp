@@ -1,8 +1,11 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/relight/relight.h"
 
+#include <algorithm>
+#include <cstdint>
 #include <vector>
 
+#include "kernels.h"
 #include "light_planes.h"
 #include "vitrail/model/parallel.h"
 
@@ -11,56 +14,217 @@ namespace vitrail {
 namespace {
 
 using detail::PaddedLight;
+namespace kernels = relight_kernels;
 
-inline float windowDot(const float* weights, const float* plane, int stride, int w) {
-  float acc = 0.f;
-  for (int i = 0; i < w; ++i) {
-    const float* lrow = plane + std::size_t(i) * stride;
-    const float* wrow = weights + i * w;
-    for (int j = 0; j < w; ++j) acc += wrow[j] * lrow[j];
+// One thread's light windows: per light channel and slot, the p × p block the rows read, gathered
+// into contiguous floats with a zero tail (so the SIMD dot reads whole vectors) and reused while
+// the slot's anchor stays the same. Slots are light columns (an anchor row's windows all kept:
+// the camera rows over one light row reuse them, and a window is read long after it was written,
+// never stalled on its own stores) or, for shifted atoms, the shifts of the current anchor.
+class WindowCache {
+ public:
+  WindowCache(const PaddedLight& planes, int p, int slots)
+      : planes_(planes), p_(p), q_((p * p + 7) / 8 * 8), slots_(slots),
+        data_(std::size_t(planes.channels) * slots * q_), anchor_(std::size_t(planes.channels) * slots, -1) {}
+
+  // The window of light channel `lc` in slot `index`, whose top-left is (u0, v0) in padded
+  // coordinates; `anchor` identifies the anchor (same anchor and slot, same top-left).
+  const float* get(int lc, int index, int u0, int v0, std::int64_t anchor) {
+    const std::size_t slot = std::size_t(lc) * slots_ + index;
+    float* w = data_.data() + slot * q_;
+    if (anchor_[slot] != anchor) {
+      kernels::gatherWindow(planes_.plane(lc) + std::size_t(v0) * planes_.stride + u0, planes_.stride, p_, q_, w);
+      anchor_[slot] = anchor;
+    }
+    return w;
   }
-  return acc;
+
+ private:
+  const PaddedLight& planes_;
+  int p_, q_, slots_;
+  std::vector<float> data_;
+  std::vector<std::int64_t> anchor_;
+};
+
+// What one thread holds: its windows and a camera row's anchors.
+struct RowScratch {
+  WindowCache windows;
+  std::vector<Anchor> anchors;
+};
+
+std::vector<RowScratch> scratchPerThread(const PaddedLight& planes, int p, int slots, int width, int threads) {
+  return std::vector<RowScratch>(std::size_t(resolveThreads(threads)),
+                                 RowScratch{WindowCache(planes, p, slots), std::vector<Anchor>(std::size_t(width))});
 }
 
-// Coded rows (eqs. 8, 11): y = sum_t weight_t * (shifted atom_t . light window), straight from
-// the codes; s terms cost s w_d^2 multiply-adds, and no band is ever decoded.
-void relightCoded(const Ltm& ltm, const PaddedLight& planes, ImageView out, int threads) {
+// A p × p block with top-left (u0, v0) (padded coordinates) partly off the plane (windows whose
+// anchor is off the plane: affine maps): cell by cell, off-plane cells skipped.
+float clippedDot(const float* weights, const PaddedLight& planes, int lc, int u0, int v0, int p, const BandGeometry& g) {
+  const int h = planes.pad, Wl = g.light().width, Hl = g.light().height;
+  const float* plane = planes.plane(lc);
+  float dot = 0.f;
+  for (int i = 0; i < p; ++i)
+    for (int j = 0; j < p; ++j) {
+      const int u = u0 + j - h, v = v0 + i - h;  // unpadded light coordinates
+      if (u < 0 || v < 0 || u >= Wl || v >= Hl) continue;
+      dot += weights[i * p + j] * plane[std::size_t(v + h) * planes.stride + u + h];
+    }
+  return dot;
+}
+
+int lightChannel(const PaddedLight& planes, int S, int c, int s) { return planes.channels == 1 ? 0 : (S == 1 ? c : s); }
+
+#ifdef VITRAIL_HAVE_F16C
+// One row's Σ_t weight_t (atom_t · window) over its unshifted terms. Each term's dot is its own
+// short FMA chain (consecutive terms overlap in the core; only the weighted sum is carried), the
+// window's first 8 vectors held in registers for all of them, the rest read from L1. Atoms are
+// n = 8 (NV − 1) + r floats with r < 8 when Partial (their last vector loaded under `lastMask`),
+// else 8 NV; the window has NV·8 floats, zero tail.
+template <int NV, bool Partial>
+__attribute__((always_inline)) inline float weightedAtomDot(const CodeTerm* e, const CodeTerm* end, const float* window,
+                                                            const float* atoms, int nud, __m256i lastMask) {
+  constexpr int full = Partial ? NV - 1 : NV, held = NV < 8 ? NV : 8;
+  __m256 win[held];
+#pragma GCC unroll 16
+  for (int i = 0; i < held; ++i) win[i] = _mm256_loadu_ps(window + 8 * i);
+  const auto windowVector = [&](int i) { return i < held ? win[i] : _mm256_loadu_ps(window + 8 * i); };
+  __m256 lanes = _mm256_setzero_ps();
+  for (; e != end; ++e) {
+    const float* a = atoms + std::size_t(e->atom) * nud;
+    __m256 d0 = _mm256_setzero_ps(), d1 = d0;
+#pragma GCC unroll 16
+    for (int i = 0; i < full; ++i) {
+      if (i % 2) d1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i), windowVector(i), d1);
+      else d0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i), windowVector(i), d0);
+    }
+    if constexpr (Partial) d1 = _mm256_fmadd_ps(_mm256_maskload_ps(a + 8 * full, lastMask), windowVector(full), d1);
+    lanes = _mm256_fmadd_ps(_mm256_set1_ps(e->weight), _mm256_add_ps(d0, d1), lanes);
+  }
+  return kernels::hsum(lanes);
+}
+#endif
+
+// Coded rows (eqs. 8, 11): y = Σ_t weight_t (shifted atom_t · light window), straight from the
+// codes; s terms cost s w_d² multiply-adds and no band is ever decoded. One pixel, any shift (the
+// general kernel, and pixels whose anchor is off the plane).
+void codedPixel(const Ltm& ltm, const PaddedLight& planes, int x, int y, Anchor a, WindowCache& windows, float* dst) {
   const BandGeometry& g = ltm.geometry();
   const AtomSet& atoms = ltm.atoms();
-  const int wd = atoms.window, o = ltm.atomOffset(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
-  const int Wl = g.light().width, Hl = g.light().height;
-  parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
-    const int y = int(yy);
-    for (int x = 0; x < g.camera().width; ++x) {
-      const Anchor a = g.anchor(x, y);
-      const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
+  const int wd = atoms.window, nud = wd * wd, o = ltm.atomOffset(), side = 2 * o + 1, C = ltm.channels();
+  const int S = ltm.slots(), Wl = g.light().width, Hl = g.light().height;
+  const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
+  const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
+  for (int c = 0; c < C; ++c) {
+    float acc = 0.f;
+    for (int s = 0; s < S; ++s) {
+      const int lc = lightChannel(planes, S, c, s);
+      const std::size_t r = ltm.rowIndex(x, y, c, s);
+      for (const CodeTerm *e = ltm.termsBegin(r), *end = ltm.termsEnd(r); e != end; ++e) {
+        const float* atom = atoms.atom(e->atom);
+        const int u0 = a.x + o + e->dx, v0 = a.y + o + e->dy;  // the shifted atom's top-left, padded
+        const int slot = o > 0 ? (e->dy + o) * side + e->dx + o : a.x;  // as relight() lays the slots out
+        acc += e->weight * (inside ? kernels::dotRow(atom, windows.get(lc, slot, u0, v0, key), nud)
+                                   : clippedDot(atom, planes, lc, u0, v0, wd, g));
+      }
+    }
+    dst[c] = acc;
+  }
+}
+
+// Camera row y of a coded LTM. NV > 0: unshifted atoms of NV·8 floats at most, the window in
+// registers; NV = 0: any shift.
+template <int NV, bool Partial>
+void codedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
+  const BandGeometry& g = ltm.geometry();
+  const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
+  g.anchorRow(y, 0, Wc, scratch.anchors.data());
+  const auto inside = [&](Anchor a) { return a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl; };
+  int x = 0;
+#ifdef VITRAIL_HAVE_F16C
+  if constexpr (NV > 0) {
+    const AtomSet& atoms = ltm.atoms();
+    const int nud = atoms.window * atoms.window, C = ltm.channels(), S = ltm.slots();
+    const __m256i lastMask = kernels::firstLanes(nud - 8 * (NV - 1));
+    for (; x < Wc; ++x) {
+      const Anchor a = scratch.anchors[std::size_t(x)];
+      if (!inside(a)) {
+        codedPixel(ltm, planes, x, y, a, scratch.windows, out.pixel(y, x));
+        continue;
+      }
+      const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
       float* dst = out.pixel(y, x);
       for (int c = 0; c < C; ++c) {
         float acc = 0.f;
         for (int s = 0; s < S; ++s) {
-          const float* plane = planes.plane(planes.channels == 1 ? 0 : (S == 1 ? c : s));
           const std::size_t r = ltm.rowIndex(x, y, c, s);
-          for (const CodeTerm* e = ltm.termsBegin(r); e != ltm.termsEnd(r); ++e) {
-            const float* atom = atoms.atom(e->atom);
-            // Top-left window cell of the shifted atom, in padded light coordinates.
-            const int u0 = a.x + o + e->dx, v0 = a.y + o + e->dy;
-            if (inside) {
-              acc += e->weight * windowDot(atom, plane + std::size_t(v0) * planes.stride + u0, planes.stride, wd);
-            } else {
-              float dot = 0.f;
-              for (int i = 0; i < wd; ++i)
-                for (int j = 0; j < wd; ++j) {
-                  const int u = u0 + j - h, v = v0 + i - h;  // unpadded light coordinates
-                  if (u < 0 || v < 0 || u >= Wl || v >= Hl) continue;
-                  dot += atom[i * wd + j] * plane[std::size_t(v + h) * planes.stride + u + h];
-                }
-              acc += e->weight * dot;
-            }
-          }
+          acc += weightedAtomDot<NV, Partial>(ltm.termsBegin(r), ltm.termsEnd(r),
+                                              scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key),
+                                              atoms.atoms.data(), nud, lastMask);
         }
         dst[c] = acc;
       }
     }
+  }
+#endif
+  for (; x < Wc; ++x) codedPixel(ltm, planes, x, y, scratch.anchors[std::size_t(x)], scratch.windows, out.pixel(y, x));
+}
+
+using CodedRowFn = void (*)(const Ltm&, const PaddedLight&, int, RowScratch&, ImageView);
+
+// The coded row kernel for this LTM: the window in registers when atoms are unshifted and their
+// window fits 12 vectors (w_d ≤ 9), the general one otherwise.
+CodedRowFn codedRowKernel(const Ltm& ltm) {
+#ifdef VITRAIL_HAVE_F16C
+  const int nud = ltm.atoms().window * ltm.atoms().window;
+  if (ltm.atomOffset() == 0) {
+    const bool partial = nud % 8 != 0;
+    switch ((nud + 7) / 8) {
+#define VITRAIL_CODED_ROW(NV) \
+  case NV: return partial ? &codedRow<NV, true> : &codedRow<NV, false>;
+      VITRAIL_CODED_ROW(1) VITRAIL_CODED_ROW(2) VITRAIL_CODED_ROW(3) VITRAIL_CODED_ROW(4) VITRAIL_CODED_ROW(5)
+      VITRAIL_CODED_ROW(6) VITRAIL_CODED_ROW(7) VITRAIL_CODED_ROW(8) VITRAIL_CODED_ROW(9) VITRAIL_CODED_ROW(10)
+      VITRAIL_CODED_ROW(11) VITRAIL_CODED_ROW(12)
+#undef VITRAIL_CODED_ROW
+      default: break;
+    }
+  }
+#endif
+  (void)ltm;
+  return &codedRow<0, false>;
+}
+
+// Banded rows of camera row y: each row's w² weights against its gathered window.
+void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
+  const BandGeometry& g = ltm.geometry();
+  const int w = g.window(), nu = g.nu(), C = ltm.channels(), S = ltm.slots();
+  const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
+  g.anchorRow(y, 0, Wc, scratch.anchors.data());
+  for (int x = 0; x < Wc; ++x) {
+    const Anchor a = scratch.anchors[std::size_t(x)];
+    const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
+    const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
+    float* dst = out.pixel(y, x);
+    for (int c = 0; c < C; ++c) {
+      const float* wts = ltm.weights(x, y, c);
+      float acc = 0.f;
+      for (int s = 0; s < S; ++s) {
+        const int lc = lightChannel(planes, S, c, s);
+        // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
+        acc += inside ? kernels::dotRow(wts + s * nu, scratch.windows.get(lc, a.x, a.x, a.y, key), nu)
+                      : clippedDot(wts + s * nu, planes, lc, a.x, a.y, w, g);
+      }
+      dst[c] = acc;
+    }
+  }
+}
+
+// Camera rows in blocks of 8 a task: the rows over one light row run on one thread and reuse its windows.
+template <class Body>
+void forRowBlocks(const BandGeometry& g, int threads, const Body& body) {
+  constexpr int kRows = 8;
+  const int H = g.camera().height;
+  parallelFor(0, (H + kRows - 1) / kRows, threads, [&](std::int64_t b, int tid) {
+    for (int y = int(b) * kRows, end = std::min(H, y + kRows); y < end; ++y) body(y, tid);
   });
 }
 
@@ -72,42 +236,21 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   require(out.width == g.camera().width && out.height == g.camera().height && out.channels == ltm.channels(),
           "relight: output is ", out.width, "x", out.height, "x", out.channels, ", expected ", g.camera().width,
           "x", g.camera().height, "x", ltm.channels());
-  const int w = g.window(), h = g.halfWindow(), C = ltm.channels(), S = ltm.slots();
-  // Some windows reach further than h outside the plane only with wild affine maps; clamp
-  // the anchor into the padded range and treat such windows cell by cell.
+  // Light padded by the half window: every window of an anchor on the plane is a plain block.
   PaddedLight planes;
-  detail::padLight(light, h, planes);
-  if (ltm.kind() == LtmKind::Coded) return relightCoded(ltm, planes, out, threads);
-  const int nu = g.nu();
-  parallelFor(0, g.camera().height, threads, [&](std::int64_t yy, int) {
-    const int y = int(yy);
-    for (int x = 0; x < g.camera().width; ++x) {
-      const Anchor a = g.anchor(x, y);
-      const bool inside = a.x >= 0 && a.y >= 0 && a.x < g.light().width && a.y < g.light().height;
-      float* dst = out.pixel(y, x);
-      for (int c = 0; c < C; ++c) {
-        const float* wts = ltm.weights(x, y, c);
-        float acc = 0.f;
-        for (int s = 0; s < S; ++s) {
-          const int lc = planes.channels == 1 ? 0 : (S == 1 ? c : s);
-          const float* plane = planes.plane(lc);
-          if (inside) {
-            // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
-            acc += windowDot(wts + s * nu, plane + std::size_t(a.y) * planes.stride + a.x, planes.stride, w);
-          } else {
-            for (int i = 0; i < w; ++i)
-              for (int j = 0; j < w; ++j) {
-                const std::int64_t m = g.lightIndex(a, i, j);
-                if (m < 0) continue;
-                const int u = int(m % g.light().width), v = int(m / g.light().width);
-                acc += wts[s * nu + i * w + j] * plane[std::size_t(v + h) * planes.stride + u + h];
-              }
-          }
-        }
-        dst[c] = acc;
-      }
-    }
-  });
+  detail::padLight(light, g.halfWindow(), planes);
+  const int Wc = g.camera().width;
+  if (ltm.kind() == LtmKind::Coded) {
+    const int o = ltm.atomOffset();
+    // Window slots: light columns for unshifted atoms, the shifts of the current anchor otherwise.
+    const int slots = o > 0 ? (2 * o + 1) * (2 * o + 1) : g.light().width;
+    std::vector<RowScratch> scratch = scratchPerThread(planes, ltm.atoms().window, slots, Wc, threads);
+    const CodedRowFn row = codedRowKernel(ltm);
+    forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, planes, y, scratch[std::size_t(tid)], out); });
+    return;
+  }
+  std::vector<RowScratch> scratch = scratchPerThread(planes, g.window(), g.light().width, Wc, threads);
+  forRowBlocks(g, threads, [&](int y, int tid) { bandedRow(ltm, planes, y, scratch[std::size_t(tid)], out); });
 }
 
 Image relight(const Ltm& ltm, ConstImageView light, int threads) {

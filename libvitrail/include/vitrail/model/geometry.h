@@ -138,6 +138,10 @@ class BandGeometry {
   /// the default map; for a pixel that sees no light plane, `kBlindAnchor` (every cell outside).
   /// \throw OutOfRange if (x, y) is outside the camera.
   Anchor anchor(int x, int y) const;
+  /// The anchors of camera pixels (x0 … x0 + n − 1, y), equal to `anchor`'s: for the default map
+  /// stepped exactly without a division per pixel (what the relighters' inner loops call).
+  /// \throw OutOfRange if the run leaves the camera.
+  void anchorRow(int y, int x0, int n, Anchor* out) const;
   /// The anchor of pixels that see no light plane: far enough off the plane that no window reaches it.
   static constexpr int kBlindAnchor = -(1 << 28);
   /// Light pixel (column, row) of window cell (i, j) around `a`.
