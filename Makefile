@@ -36,6 +36,7 @@ figures: bootstrap
 	$(PY) bench/bench_sparse.py --scale --json $(RESULTS)/sparse_scale.json
 	$(PY) bench/bench_speed_accuracy.py --out $(FIGURES) --json $(RESULTS)/speed_accuracy.json
 	$(PY) bench/bench_relight.py --json $(RESULTS)/relight.json
+	$(PY) bench/bench_relight_sizes.py --json $(RESULTS)/relight_sizes.json
 	$(PY) bench/bench_code_size.py --camera 48 --light 24 --chart $(FIGURES)/code_size_heterogeneous.png \
 	  --json $(RESULTS)/code_size_heterogeneous.json
 	$(PY) bench/bench_code_size.py --material homogeneous --camera 64 --light 32 \

@@ -24,6 +24,7 @@ BENCHMARKS = [
     ("bench_l1ball.py", ("spams",), "SPAMS/ours", ("rows", "context")),
     ("bench_learning.py", ("spams",), "ratio ours/spams", ("t_ours", "t_spams", "context")),
     ("bench_relight.py", (), "x scipy.sparse", ("rows", "context")),
+    ("bench_relight_sizes.py", (), "slowest against scipy.sparse", ("rows", "context")),
     ("bench_speed_accuracy.py", ("spams", "matplotlib"), "eq. (12) coupled / eq. (10) per channel",
      ("recovery", "relight", "context")),
     ("bench_code_size.py", (), "recover_sparse default (compact)", ("default", "rows")),
