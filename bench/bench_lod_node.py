@@ -5,7 +5,7 @@
     .venv/bin/python bench/bench_lod_node.py --camera 512 --light 256 --repeat 7 --json lod.json
 
 Runs in bpy (Blender 5.0.1 as a Python module; PYTHONPATH=<build>/python for the vitrail module).
-One simulated RGB window is saved once per model tier (model/tiers.h): transmittance
+One simulated RGB window is saved once per model tier (tiers/tiers.h): transmittance
 (``fit_transmittance``), homogeneous (``fit_homogeneous``), banded (the simulated band) and coded
 (a K = 64 dictionary learnt on it, 4 terms a row). For each tier the node loads the file and builds its
 pyramid once (``vitrail.lod_pyramid``; levels above 0 are banded for both tiers), then, with Level
@@ -48,7 +48,7 @@ def _best(fn, repeat):
 
 
 def make_files(directory, camera, light, window, seed=1):
-    """{tier: path}: one simulated window saved in each model tier (model/tiers.h), cheapest first."""
+    """{tier: path}: one simulated window saved in each model tier (tiers/tiers.h), cheapest first."""
     import vitrail
     import vitrail.simulate as sim
 

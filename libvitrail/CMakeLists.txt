@@ -1,5 +1,6 @@
-# libvitrail: the C++ library. Sources are grouped by part (model, solvers, recovery,
-# relight, simulate, metrics, ...), headers mirror them under include/vitrail/<part>/.
+# libvitrail: the C++ library. Sources are grouped by part (model, solvers, recovery, relight,
+# tiers, simulate, metrics, ...), headers mirror them under include/vitrail/<part>/; model/ is
+# the base layer (docs/method.md).
 file(GLOB_RECURSE VITRAIL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 # Two back ends of io/image_io.h: OpenImageIO (every format) or OpenEXR alone.
 if(VITRAIL_WITH_OIIO)

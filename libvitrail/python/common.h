@@ -188,16 +188,15 @@ void bindLearningTrainingSet(py::module_& m);
 void bindMetricsCompactness(py::module_& m);
 void bindMetricsMetrics(py::module_& m);
 void bindModelGeometry(py::module_& m);
-void bindModelLod(py::module_& m);
 void bindModelLtm(py::module_& m);
 void bindStackSource(py::module_& m);  // model/stack_source.cpp
-void bindModelTiers(py::module_& m);
 void bindRecoveryBanded(py::module_& m);
 void bindRecoveryBaselines(py::module_& m);
 void bindRecoveryCodePruning(py::module_& m);
 void bindRecoveryScreening(py::module_& m);
 void bindRecoverySparse(py::module_& m);
 void bindRecoveryTiled(py::module_& m);
+void bindRelightLod(py::module_& m);
 void bindRelightPrepared(py::module_& m);
 void bindRelightRelight(py::module_& m);
 void bindSimulateGlass(py::module_& m);
@@ -207,5 +206,6 @@ void bindSimulateSky(py::module_& m);
 void bindSolversHomotopy(py::module_& m);
 void bindSolversL1Ball(py::module_& m);
 void bindSolversNnls(py::module_& m);
+void bindTiersTiers(py::module_& m);
 
 }  // namespace vitrail::python

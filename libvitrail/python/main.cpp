@@ -61,8 +61,8 @@ PYBIND11_MODULE(VITRAIL_MODULE_NAME, m) {
   python::bindStackSource(m);
   python::bindRecoveryTiled(m);
   python::bindRelightPrepared(m);  // adds Ltm.prepare
-  python::bindModelTiers(m);
-  python::bindModelLod(m);  // adds Ltm.coarsen, Ltm.level
+  python::bindTiersTiers(m);
+  python::bindRelightLod(m);  // adds Ltm.coarsen, Ltm.level
   python::bindRecoveryBaselines(m);
   python::bindMetricsCompactness(m);
   python::bindSimulateSky(m);

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-// AtomicFile (io/atomic_file.h): the one way the library replaces a file.
+// AtomicFile (model/atomic_file.h): the one way the library replaces a file.
 #include <gtest/gtest.h>
 #include <dirent.h>
 #include <sys/stat.h>
@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 #include "vitrail/model/checksum.h"
 #include "vitrail/model/error.h"
 

@@ -7,7 +7,7 @@
 
 #include "vitrail/io/ltm_file.h"
 #include "vitrail/io/manifest.h"
-#include "vitrail/model/tiers.h"
+#include "vitrail/tiers/tiers.h"
 #include "vitrail/recovery/baselines.h"
 #include "vitrail/recovery/sparse.h"
 #include "vitrail/simulate/noise.h"

@@ -1,4 +1,4 @@
-// Model tiers (model/tiers.h), the LOD pyramid (model/lod.h) and the prepared relighting paths
+// Model tiers (tiers/tiers.h), the LOD pyramid (relight/lod.h) and the prepared relighting paths
 // (relight/prepared.h), each against relight() or an exact property of its construction.
 #include <gtest/gtest.h>
 
@@ -6,8 +6,8 @@
 #include <random>
 #include <vector>
 
-#include "vitrail/model/lod.h"
-#include "vitrail/model/tiers.h"
+#include "vitrail/relight/lod.h"
+#include "vitrail/tiers/tiers.h"
 #include "vitrail/relight/prepared.h"
 #include "vitrail/relight/relight.h"
 #include "vitrail/simulate/glass.h"

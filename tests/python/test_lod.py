@@ -1,4 +1,4 @@
-"""Level-of-detail pyramid (model/lod.h): 2x2 pooling on the camera and light sides keeps T banded
+"""Level-of-detail pyramid (relight/lod.h): 2x2 pooling on the camera and light sides keeps T banded
 and its rows' mass, relights block-constant light exactly, and a window far from the camera takes
 a coarser level whose render stays within a stated PSNR of the full-resolution one."""
 from __future__ import annotations

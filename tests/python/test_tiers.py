@@ -1,4 +1,4 @@
-"""Model tiers (model/tiers.h): the chooser picks the model each glass needs, on simulated slabs
+"""Model tiers (tiers/tiers.h): the chooser picks the model each glass needs, on simulated slabs
 made for each (clear, homogeneous, heterogeneous with bubbles), and every tier is an ordinary Ltm
 the LTM file stores unchanged."""
 from __future__ import annotations

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 // Bindings of model/ltm.h: Coupling and Ltm (its relighting, file, LOD and prepared-relighting
 // methods are added by the bindings of those parts: relight/relight.cpp, io/ltm_file.cpp,
-// model/lod.cpp, relight/prepared.cpp).
+// relight/lod.cpp, relight/prepared.cpp).
 #include "../common.h"
 #include "vitrail/model/ltm.h"
 

@@ -18,7 +18,7 @@
 #include <string>
 #include <vector>
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 #include "vitrail/io/ltm_file.h"
 #include "vitrail/model/error.h"
 
@@ -84,7 +84,7 @@ class ExrIStream : public Imf::IStream {
   std::uint64_t pos_ = 0;
 };
 
-/// An OpenEXR output stream into an AtomicFile (io/atomic_file.h): renamed over `path` by
+/// An OpenEXR output stream into an AtomicFile (model/atomic_file.h): renamed over `path` by
 /// `commit()`, removed if never committed. Its write failures are remembered, because
 /// OpenEXR's destructors swallow the exceptions of their last writes (the offset tables).
 class ExrOutputFile {

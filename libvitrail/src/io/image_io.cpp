@@ -3,7 +3,7 @@
 // private helpers (through image_io.h's plain types), never in a public header.
 #include "vitrail/io/image_io.h"
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 
 #include <OpenImageIO/imageio.h>
 

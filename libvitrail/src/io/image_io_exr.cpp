@@ -7,7 +7,7 @@
 // the rest by name; regions relative to the data window; unassociated alpha; atomic writes.
 #include "vitrail/io/image_io.h"
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 
 #include <ImfChannelList.h>
 #include <ImfFrameBuffer.h>

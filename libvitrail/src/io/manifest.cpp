@@ -3,7 +3,7 @@
 // interpreter serves both syntaxes and reports problems with the same entry paths.
 #include "vitrail/io/manifest.h"
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 
 #include <fnmatch.h>
 #include <unistd.h>

@@ -8,7 +8,7 @@
 #include <iterator>
 #include <type_traits>
 
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 #include "vitrail/model/checksum.h"
 
 namespace vitrail {

@@ -20,7 +20,7 @@
 #include "tiled/metadata.h"
 #include "tiled/radix_select.h"
 #include "tiled/scratch.h"
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 
 namespace vitrail {
 
@@ -48,7 +48,7 @@ std::string directoryOf(const std::string& path) {
 }
 
 /// A run killed while writing the file left its temporary (`.<name>.tmp-<pid>-…`, see
-/// io/atomic_file.h) beside the output: remove those whose process is gone.
+/// model/atomic_file.h) beside the output: remove those whose process is gone.
 void removeStaleOutputTemporaries(const std::string& output) {
   const auto slash = output.find_last_of('/');
   const std::string dir = directoryOf(output);

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-#include "vitrail/model/lod.h"
+#include "vitrail/relight/lod.h"
 
 #include <algorithm>
 #include <cmath>

@@ -1,14 +1,14 @@
 // SPDX-License-Identifier: Apache-2.0
-// Bindings of model/lod.h: the LOD pyramid (coarsen, pool_light, choose_level, LodPyramid,
+// Bindings of relight/lod.h: the LOD pyramid (coarsen, pool_light, choose_level, LodPyramid,
 // lod_pyramid) and Ltm.coarsen / Ltm.level (the class is bound by model/ltm.cpp).
 #include <optional>
 
 #include "../common.h"
-#include "vitrail/model/lod.h"
+#include "vitrail/relight/lod.h"
 
 namespace vitrail::python {
 
-void bindModelLod(py::module_& m) {
+void bindRelightLod(py::module_& m) {
   m.def("coarsen", [](const Ltm& t, int threads) { py::gil_scoped_release r; return coarsen(t, threads); },
         py::arg("ltm"), py::arg("threads") = 0,
         "One LOD level coarser: 2x2 camera means, 2x2 light blocks summed (mass kept); banded.");

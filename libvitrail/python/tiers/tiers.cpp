@@ -1,9 +1,9 @@
 // SPDX-License-Identifier: Apache-2.0
-// Bindings of model/tiers.h: the model tiers (fit_*), choose_tiers and its TierReport,
+// Bindings of tiers/tiers.h: the model tiers (fit_*), choose_tiers and its TierReport,
 // build_candidate and assemble_tiers.
 #include "../common.h"
 #include "vitrail/learning/dictionary.h"
-#include "vitrail/model/tiers.h"
+#include "vitrail/tiers/tiers.h"
 
 namespace vitrail::python {
 
@@ -43,7 +43,7 @@ py::dict candidateDict(const TierCandidate& c) {
 
 }  // namespace
 
-void bindModelTiers(py::module_& m) {
+void bindTiersTiers(py::module_& m) {
   m.def("fit_transmittance", [](const Ltm& t, int threads) { py::gil_scoped_release r; return fitTransmittance(t, threads); },
         py::arg("ltm"), py::arg("threads") = 0,
         "Transmittance tier (Fig. 4a, nu = 1): each row's mass on the cell nearest its centroid. Banded w=1 when "

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-#include "vitrail/model/tiers.h"
+#include "vitrail/tiers/tiers.h"
 
 #include <algorithm>
 #include <cmath>

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-#include "vitrail/io/atomic_file.h"
+#include "vitrail/model/atomic_file.h"
 
 #include <fcntl.h>
 #include <sys/stat.h>
