@@ -85,3 +85,18 @@ def test_bad_input_names_the_problem(ensemble):
         vitrail.screen_frames(bad)
     with pytest.raises(ValueError, match="max_peak_to_mean"):
         vitrail.screen_frames(L, max_peak_to_mean=0.5)
+
+
+def test_a_clip_level_counts_values_clipped_in_float32():
+    """float32(0.7) is below 0.7: observations clipped with np.minimum(Y, 0.7) must still count
+    as saturated (they once did not, whenever the level rounded down)."""
+    assert np.float32(0.7) < 0.7
+    rng = np.random.default_rng(0)
+    L = rng.uniform(0.5, 1.0, (6, 4, 4, 3)).astype(np.float32)
+    Y = rng.uniform(0.0, 0.6, (6, 4, 4, 3)).astype(np.float32)
+    Y[2, :2] = 5.0
+    Yc = np.minimum(Y, 0.7)
+    assert Yc.dtype == np.float32 and (Yc[2] == np.float32(0.7)).mean() == 0.5
+    r = vitrail.screen_frames(L, Yc, observation_clip=0.7, max_saturated=0.25)
+    assert r.frames[2]["observation_saturation"] == 0.5
+    assert r.rejected == {2: "saturated"}

@@ -36,7 +36,11 @@ struct FrameStats {
 
 // Mean and peak luminance of a frame and its saturated fraction; non-finite values (missing
 // observations) are left out when `skipMissing`, refused otherwise.
-FrameStats frameStats(ConstStackView s, int p, double clip, bool skipMissing, const char* what) {
+FrameStats frameStats(ConstStackView s, int p, double clipLevel, bool skipMissing, const char* what) {
+  // Compared as stored: a value clipped to the level is float(level), which may be below the
+  // double (numpy's np.minimum(Y, clip) on float32 data gives exactly that).
+  const float clip = clipLevel >= double(std::numeric_limits<float>::max()) ? std::numeric_limits<float>::infinity()
+                                                                           : float(clipLevel);
   FrameStats st;
   std::int64_t count = 0, total = 0, sat = 0;
   for (int y = 0; y < s.height; ++y)
