@@ -149,6 +149,9 @@ auto runWithProgress(PyProgress& cb, Work&& work) {
 void parseMu(const py::object& mu, SparseRecoveryOptions& opt, const char* who);
 /// `weight_bits`: "auto" (kAutoWeightBits) or an int in [0, 23]. Errors start with `who`.
 int parseWeightBits(const py::object& bits, const char* who);
+/// `saturation` of every recovery: "auto" (kAutoSaturation), None (+inf: none) or a positive
+/// level. Errors start with `who`.
+double parseSaturation(const py::object& saturation, const char* who);
 /// Sets `opt.shiftMode` from "auto", "average" or "joint". Errors start with `who`.
 void parseShiftMode(const std::string& mode, SparseRecoveryOptions& opt, const char* who);
 

@@ -92,7 +92,7 @@ def _warn_from(ltm: Ltm, stacklevel: int = 3) -> Ltm:
 
 
 def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance: float = 1e-10,
-                   warm_start: bool = True, progress=None) -> Ltm:
+                   warm_start: bool = True, saturation="auto", progress=None) -> Ltm:
     """Controlled one-off recovery, eq. (7): exact per-pixel non-negative least squares.
 
     Parameters
@@ -106,17 +106,25 @@ def recover_banded(Y, L, geometry: BandGeometry, *, threads: int = 0, tolerance:
         0 uses every core.
     tolerance : float
         Relative KKT tolerance of each solve.
+    saturation : "auto", float or None
+        Observations at or above this level are left out of their pixel's fit, like missing
+        frames: a clipped value says only "at least this much", and fitting it as the value
+        biases the whole window low. "auto" (default) finds a clip in the stack — its largest
+        finite value, when at least 0.1% of the values (and four) equal it exactly; noisy data
+        that never clipped reach their maximum once. None uses every finite value. Reported as
+        ``metadata["saturated_observations"]`` and ``["saturation_level"]``, with a warning.
     progress : callable(fraction) -> bool | None, optional
         Called as the work advances; return False (or press Ctrl-C) to cancel.
 
     Returns
     -------
     Ltm
-        ``ltm.metadata`` reports ``underdetermined`` (P <= nu), solver outcomes and warnings;
-        each warning is also issued as a :class:`VitrailWarning`.
+        ``ltm.metadata`` reports ``underdetermined`` (P <= nu), ``ill_conditioned_windows`` and
+        ``max_window_condition`` (cond(L_n) above 1e3: exact but noise-amplifying), solver
+        outcomes and warnings; each warning is also issued as a :class:`VitrailWarning`.
     """
     ltm = _vitrail.recover_banded(Y, L, geometry, threads=threads, tolerance=tolerance,
-                                  warm_start=warm_start, progress=progress)
+                                  warm_start=warm_start, saturation=saturation, progress=progress)
     return _warn_from(ltm)
 
 
@@ -125,7 +133,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
                    threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True,
                    working_set: bool = True, prune: bool = True, prune_significance: float = 8.0,
                    prune_max_rss_increase: float = 1.0, max_terms: int = 0,
-                   weight_bits: int | str = "auto", progress=None) -> Ltm:
+                   weight_bits: int | str = "auto", saturation="auto", progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
     Parameters
@@ -185,13 +193,28 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         ``max_terms`` and ``weight_bits`` are :func:`prune_codes`' ``significance``,
         ``max_rss_increase``, ``max_terms`` and ``weight_bits``. ``prune=False`` keeps the
         solver's full codes.
+    saturation : "auto", float or None
+        Observations at or above this level are left out of their pixel's fit, like missing
+        frames: a clipped value says only "at least this much", and fitting it as the value
+        biases the whole window low. "auto" (default) finds a clip in the stack — its largest
+        finite value, when at least 0.1% of the values (and four) equal it exactly; noisy data
+        that never clipped reach their maximum once. None uses every finite value. Reported as
+        ``metadata["saturated_observations"]`` and ``["saturation_level"]``, with a warning.
+
+    Returns
+    -------
+    Ltm
+        Coded. ``ltm.metadata`` reports, besides the solves: ``underdetermined``,
+        ``ill_conditioned_windows`` and ``max_window_condition`` (cond(L_n) over each window's lit
+        cells and distinct frames; above the flag's bound noise, not the data, decides the codes,
+        and a warning says so), ``pixels_missing_frames`` and the saturation figures.
     """
     ltm = _vitrail.recover_sparse(Y, L, geometry, dictionary, mu, shift, shift_mode=shift_mode,
                                   coupled=coupled, mu_scale=mu_scale, threads=threads,
                                   tolerance=tolerance, warm_start=warm_start, working_set=working_set,
                                   prune=prune, prune_significance=prune_significance,
                                   prune_max_rss_increase=prune_max_rss_increase, max_terms=max_terms,
-                                  weight_bits=weight_bits, progress=progress)
+                                  weight_bits=weight_bits, saturation=saturation, progress=progress)
     return _warn_from(ltm)
 
 

@@ -28,7 +28,7 @@ def _warn_from(ltm, stacklevel: int = 3):
 
 
 def recover_l1l2(Y, L, geometry, lam: float = 0.05, *, lambda_rule: str = "relative", threads: int = 0,
-                 tolerance: float = 1e-10, warm_start: bool = True, progress=None):
+                 tolerance: float = 1e-10, warm_start: bool = True, saturation="auto", progress=None):
     """Fig. 17(b), l1-l2 with non-negativity: per pixel and channel
     ``min 1/2 ||Y[n,:] - tau L_n||^2 + lam_n ||tau||_1`` s.t. ``tau >= 0``.
 
@@ -43,6 +43,8 @@ def recover_l1l2(Y, L, geometry, lam: float = 0.05, *, lambda_rule: str = "relat
         brightness and the light's energy; 0.05 by default. ``"fixed"``: the absolute penalty.
         scikit-learn's ``Lasso(positive=True, fit_intercept=False)`` solves the same problem
         at ``alpha = lam_n / P``.
+    saturation : "auto", float or None
+        As :func:`vitrail.recover_banded`: clipped observations are left out of their fit.
 
     Returns
     -------
@@ -52,13 +54,14 @@ def recover_l1l2(Y, L, geometry, lam: float = 0.05, *, lambda_rule: str = "relat
         issued as :class:`vitrail.VitrailWarning`.
     """
     ltm = _vitrail.recover_l1l2(Y, L, geometry, lam=lam, lambda_rule=lambda_rule, threads=threads,
-                                tolerance=tolerance, warm_start=warm_start, progress=progress)
+                                tolerance=tolerance, warm_start=warm_start, saturation=saturation,
+                                progress=progress)
     return _warn_from(ltm)
 
 
 def recover_block_sparse(Y, L, geometry, lam: float = 0.05, *, block: int = 3, lambda_rule: str = "relative",
                          threads: int = 0, tolerance: float = 1e-7, max_iterations: int = 20000,
-                         warm_start: bool = True, progress=None):
+                         warm_start: bool = True, saturation="auto", progress=None):
     """Fig. 17(c), block sparsity with non-negativity: the non-negative group lasso
     ``min 1/2 ||Y[n,:] - tau L_n||^2 + lam_n sum_g sqrt(|g|) ||tau_g||_2`` s.t. ``tau >= 0``, over
     ``block x block`` tiles of the window (from its top-left corner; edge tiles may be smaller).
@@ -69,11 +72,12 @@ def recover_block_sparse(Y, L, geometry, lam: float = 0.05, *, block: int = 3, l
     ``metadata["solver_failures"]`` with a :class:`vitrail.VitrailWarning`.
 
     ``lam``/``lambda_rule`` as :func:`recover_l1l2`, with
-    ``lambda_max = max_g ||[L_n y]_g^+||_2 / sqrt(|g|)``.
+    ``lambda_max = max_g ||[L_n y]_g^+||_2 / sqrt(|g|)``; ``saturation`` as
+    :func:`vitrail.recover_banded`.
     """
     ltm = _vitrail.recover_block_sparse(Y, L, geometry, lam=lam, lambda_rule=lambda_rule, block=block,
                                         threads=threads, tolerance=tolerance, max_iterations=max_iterations,
-                                        warm_start=warm_start, progress=progress)
+                                        warm_start=warm_start, saturation=saturation, progress=progress)
     return _warn_from(ltm)
 
 

@@ -43,9 +43,10 @@ def recover_tiled(observations, illuminations, geometry, output, *, method: str 
         the inputs, ``output``'s folder and ``scratch`` must be on storage every worker shares.
         The file is byte-identical to a run without a client. ``threads`` is then per task.
     **method_options
-        Those of ``recover_banded`` (tolerance, warm_start) or ``recover_sparse`` (mu, shift,
-        shift_mode, coupled, mu_scale, tolerance, warm_start, prune, prune_significance,
-        prune_max_rss_increase, max_terms, weight_bits).
+        Those of ``recover_banded`` (tolerance, warm_start, saturation) or ``recover_sparse``
+        (mu, shift, shift_mode, coupled, mu_scale, tolerance, warm_start, saturation, prune,
+        prune_significance, prune_max_rss_increase, max_terms, weight_bits). ``saturation="auto"``
+        looks for the clip in each tile's observations.
 
     Returns
     -------

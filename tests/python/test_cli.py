@@ -251,3 +251,27 @@ def test_info_still_describes_a_plain_exr_image(capsys, tmp_path):
     code, out, err = run(capsys, "info", plain, "--json")
     assert code == 0, err
     assert json.loads(out)["format"] == "openexr"
+
+
+def test_saturation_flag(capsys, acquisition, tmp_path):
+    """--saturation: clipped observations are left out by default (auto), kept with 'none', a level
+    is honoured, a bad value is a usage error that names the flag; in memory and tile by tile."""
+    Y = np.load(acquisition / "observations.npy")
+    clip = np.float32(np.percentile(Y, 95))
+    np.save(tmp_path / "clipped.npy", np.minimum(Y, clip))
+    clipped = int((np.minimum(Y, clip) == clip).sum())
+    common = ["recover", "--observations", tmp_path / "clipped.npy", "--illuminations", acquisition / "patterns.npy",
+              "--camera", *CAMERA, "--light", *LIGHT, "--window", 9, "--threads", 2, "-q"]
+    for extra, expected in (([], clipped), (["--saturation", "none"], 0), (["--saturation", f"{clip * 0.5}"], None),
+                            (["--tile", 8], clipped)):
+        out = tmp_path / f"ltm{len(extra)}{extra[:1]}.exr".replace("'", "").replace("[", "").replace("]", "")
+        code, _, err = run(capsys, *common, "--out", out, *extra)
+        assert code == 0, err
+        md = vitrail.load(str(out)).metadata
+        if expected is None:
+            assert md["saturated_observations"] > clipped
+        else:
+            assert md["saturated_observations"] == expected, (extra, md["saturated_observations"])
+        assert ("saturated:" in err) == (md["saturated_observations"] > 0), err
+    code, _, err = run(capsys, *common, "--out", tmp_path / "bad.exr", "--saturation", "-3")
+    assert code != 0 and "--saturation" in err

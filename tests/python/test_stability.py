@@ -146,14 +146,52 @@ def test_condition_numbers(world, method, cond):
     assert np.isfinite(quality)
     if cond <= 1e2 and method in ("banded", "sparse"):
         assert quality > 20, quality
-    if method == "banded":
-        # Exact but useless is a failure too: eq. (7) must say when the light cannot support it.
+    if method in ("banded",) + DICTIONARY_METHODS:
+        # Exact but useless is a failure too: each method must say when the light cannot
+        # support it (the dictionary's cone tolerates far worse conditioning than eq. 7).
         flagged = ltm.metadata["ill_conditioned_windows"] > 0
         assert flagged == any(m.startswith("ill-conditioned") for m in msgs)
-        if quality < 10:
+        if quality < (10 if method == "banded" else 5):
             assert flagged, (quality, ltm.metadata["max_window_condition"])
         if cond <= 1e2:
             assert not flagged
+
+
+@pytest.mark.parametrize("method", DICTIONARY_METHODS)
+@pytest.mark.parametrize("cond", [1e2, 1e6])
+def test_few_frames_badly_conditioned_are_flagged(world, method, cond):
+    """P = 8 zero-mean frames (nu = 25): at condition 1e6 eq. (10) falls to a few dB, and before
+    this was flagged only ``underdetermined``. Both flags must speak: the window conditioning
+    (at 1e6) and the uniform light the frames leave unresolved, which only the prior then
+    bounds (at both). Positive light of the same count — a real acquisition — raises neither,
+    and relights far better than the badly conditioned frames."""
+    g, truth, D = world
+    M, P = 100, 8
+    rng = np.random.default_rng(int(np.log10(cond)))
+    U, _ = np.linalg.qr(rng.standard_normal((M, P)))
+    V, _ = np.linalg.qr(rng.standard_normal((P, P)))
+    L = ((U * np.logspace(0, -np.log10(cond), P)) @ V.T).T.reshape(P, 10, 10, 1) * np.sqrt(M * P)
+    L = np.ascontiguousarray(np.repeat(L, 3, axis=-1), dtype=np.float32)
+    Y = sim.observe(truth, L, noise=0.01, seed=3)
+    ltm, msgs = run(method, Y, L, g, D)
+    assert_graceful(method, ltm, msgs)
+    md = ltm.metadata
+    assert md["uniform_light_unseen_windows"] > 50, md["min_uniform_light_seen"]
+    assert any(m.startswith("transmittance unresolved") for m in msgs), msgs
+    if cond >= 1e6:
+        assert md["ill_conditioned_windows"] > 50 and md["max_window_condition"] > 1e5
+        assert any(m.startswith("ill-conditioned") for m in msgs), msgs
+    else:
+        assert md["ill_conditioned_windows"] == 0
+    # The same number of positive frames: nothing to flag.
+    for positive in (np.abs(gaussian(g, P, seed=1)), natural_like.frames(g.light_size, P, seed=4)):
+        Yp = sim.observe(truth, positive, noise=0.01, seed=3)
+        ok, msgs = run(method, Yp, positive, g, D)
+        assert ok.metadata["uniform_light_unseen_windows"] == 0, ok.metadata["min_uniform_light_seen"]
+        assert ok.metadata["ill_conditioned_windows"] == 0, ok.metadata["max_window_condition"]
+        assert not any(m.startswith(("ill-conditioned", "transmittance")) for m in msgs), msgs
+        if cond >= 1e6:
+            assert relit_snr(truth, ok) > relit_snr(truth, ltm) + 3
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -196,19 +234,51 @@ def test_noise_from_zero_to_ten_percent(world, method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_clipped_observations(world, method):
-    """A tenth of the observations saturated at the 90th percentile: finite, a worse but still
-    useful fit. (No method flags saturation: screen frames first, ``vitrail.screen_frames``.)"""
+    """A tenth of the observations saturated at the 90th percentile: the clip is found in the
+    stack, every clipped value is left out of its pixel's fit, counted and announced — and that
+    beats fitting them as values. Unclipped data are not touched; a given level is honoured."""
     g, truth, D = world
     L = np.abs(gaussian(g, 40, seed=10))
     clean = sim.observe(truth, L, noise=0.01, seed=11)
     clip = float(np.percentile(clean, 90))
     Y = sim.observe(truth, L, noise=0.01, seed=11, clip=clip)
-    assert (Y == np.float32(clip)).mean() > 0.05
+    clipped = int((Y == np.float32(clip)).sum())
+    assert clipped > 0.05 * Y.size
     ltm, msgs = run(method, Y, L, g, D)
     assert_graceful(method, ltm, msgs)
-    ref, _ = run(method, clean, L, g, D)
+    md = ltm.metadata
+    assert md["saturated_observations"] == clipped
+    assert md["saturation_level"] == pytest.approx(clip, rel=1e-6)
+    assert any(m.startswith(f"saturated: {clipped} observation(s)") for m in msgs), msgs
+    used, used_msgs = run(method, Y, L, g, D, saturation=None)
+    assert used.metadata["saturated_observations"] == 0 and "saturation_level" not in used.metadata
+    assert not any(m.startswith("saturated") for m in used_msgs)
+    ref, ref_msgs = run(method, clean, L, g, D)
+    assert ref.metadata["saturated_observations"] == 0 and "saturation_level" not in ref.metadata
     assert snr_of(truth, ltm) <= snr_of(truth, ref) + 0.5
-    assert snr_of(truth, ltm) > 0
+    if method in ("banded",) + DICTIONARY_METHODS:
+        # Measured: +13 to +20 dB of SNR of T over fitting the clipped values.
+        assert snr_of(truth, ltm) > snr_of(truth, used) + 5, (snr_of(truth, ltm), snr_of(truth, used))
+    else:
+        # The penalised baselines' own bias dominates (12 dB on clean data), and the frames
+        # left out are the bright pixels' most telling ones (measured, relit: l1l2 -1.9 dB,
+        # block-sparse -0.9 dB; at a 3% clip 0.0 and -0.9 dB). Flagged all the same.
+        assert relit_snr(truth, ltm) > relit_snr(truth, used) - 2.5
+    # A level below the clip leaves out more; the same level given by hand is the automatic run.
+    lower, _ = run(method, Y, L, g, D, saturation=0.5 * clip)
+    assert lower.metadata["saturated_observations"] > clipped
+    given, _ = run(method, Y, L, g, D, saturation=clip)
+    np.testing.assert_array_equal(weights_of(given), weights_of(ltm))
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("nan"), "max", [1.0]])
+@pytest.mark.parametrize("method", METHODS)
+def test_bad_saturation_is_refused(world, method, bad):
+    g, truth, D = world
+    L = np.abs(gaussian(g, 30, seed=10))
+    Y = sim.observe(truth, L, noise=0.01, seed=11)
+    with pytest.raises(ValueError, match=r"saturation must be 'auto', None .* or a positive level"):
+        run(method, Y, L, g, D, saturation=bad)
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -19,8 +19,7 @@ int parseWeightBits(const py::object& bits, const char* who) {
 void bindRecoveryCodePruning(py::module_& m) {
   m.def("prune_codes", [](Ltm& ltm, py::object Y, py::object L, double significance, double maxRssIncrease,
                           double massTolerance, bool keepMass, double minResolvedFraction, int maxTerms, py::object weightBits,
-                          int threads,
-                          py::object progress) {
+                          int threads, py::object saturation, py::object progress) {
         FloatArray ya = asFloatArray(Y, "prune_codes: Y"), la = asFloatArray(L, "prune_codes: L");
         ConstStackView yv = stackView(ya, "prune_codes: Y (observations)");
         ConstStackView lv = stackView(la, "prune_codes: L (illuminations)");
@@ -33,6 +32,7 @@ void bindRecoveryCodePruning(py::module_& m) {
         opt.maxTerms = maxTerms;
         opt.weightBits = parseWeightBits(weightBits, "prune_codes");
         opt.threads = threads;
+        opt.saturation = parseSaturation(saturation, "prune_codes");
         PyProgress cb(progress);
         opt.progress = cb.get();
         Ltm out = ltm;
@@ -45,7 +45,8 @@ void bindRecoveryCodePruning(py::module_& m) {
       py::arg("keep_mass") = CodePruningOptions{}.keepMass,
       py::arg("min_resolved_fraction") = CodePruningOptions{}.minResolvedFraction,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
-      py::arg("threads") = CodePruningOptions{}.threads, py::arg("progress") = py::none(),
+      py::arg("threads") = CodePruningOptions{}.threads, py::arg("saturation") = "auto",
+      py::arg("progress") = py::none(),
       R"doc(Compact codes: a new coded Ltm whose rows are pruned by backward elimination against the data
 (Y, L) they were recovered from, each removal an F-test (RSS increase <= significance x the row's noise
 variance, total <= max_rss_increase x the full fit's RSS, each slot's mass within mass_tolerance

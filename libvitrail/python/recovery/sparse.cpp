@@ -38,7 +38,8 @@ void bindRecoverySparse(py::module_& m) {
   m.def("recover_sparse", [](py::object Y, py::object L, const BandGeometry& g, const Dictionary& dict,
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
                              int threads, double tolerance, bool warmStart, bool workingSet, bool prune, double pruneSignificance,
-                             double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object progress) {
+                             double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object saturation,
+                             py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -57,6 +58,7 @@ void bindRecoverySparse(py::module_& m) {
         opt.pruning.maxRssIncrease = pruneMaxRssIncrease;
         opt.pruning.maxTerms = maxTerms;
         opt.pruning.weightBits = parseWeightBits(weightBits, "recover_sparse");
+        opt.saturation = parseSaturation(saturation, "recover_sparse");
         PyProgress cb(progress);
         opt.progress = cb.get();
         return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
@@ -71,7 +73,7 @@ void bindRecoverySparse(py::module_& m) {
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
-      py::arg("progress") = py::none(),
+      py::arg("saturation") = "auto", py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 
 mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an

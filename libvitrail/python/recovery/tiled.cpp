@@ -59,6 +59,7 @@ TiledRecoveryOptions tiledOptions(const std::string& output, Keywords& kw, const
     opt.method = TiledMethod::Banded;
     opt.banded.tolerance = kw.take<double>("tolerance", opt.banded.tolerance);
     opt.banded.warmStart = kw.take<bool>("warm_start", opt.banded.warmStart);
+    opt.banded.saturation = parseSaturation(kw.takeObject("saturation", py::str("auto")), who);
     if (!dictionary.is_none())
       throw py::value_error(detail::concat(who, ": method='banded' takes no dictionary (did you mean method='sparse'?)"));
   } else if (method == "sparse") {
@@ -68,6 +69,7 @@ TiledRecoveryOptions tiledOptions(const std::string& output, Keywords& kw, const
     opt.dictionary = std::make_shared<Dictionary>(dictionary.cast<const Dictionary&>());
     s.tolerance = kw.take<double>("tolerance", s.tolerance);
     s.warmStart = kw.take<bool>("warm_start", s.warmStart);
+    s.saturation = parseSaturation(kw.takeObject("saturation", py::str("auto")), who);
     parseMu(kw.takeObject("mu", py::str("auto")), s, who);
     s.shift = kw.take<int>("shift", s.shift);
     parseShiftMode(kw.take<std::string>("shift_mode", "auto"), s, who);

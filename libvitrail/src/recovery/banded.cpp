@@ -1,10 +1,10 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/recovery/banded.h"
 
-#include <Eigen/Cholesky>
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <limits>
 #include <mutex>
 
 #include "vitrail/model/checksum.h"
@@ -29,20 +29,48 @@ void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& g,
           L.count, " frame(s)): no light reached the glass, so nothing can be recovered");
 }
 
-int distinctFrames(ConstStackView L) {
+std::vector<int> distinctFrameIndices(ConstStackView L) {
   const std::size_t n = L.frameStride();
   std::vector<std::uint64_t> hash(L.count);
-  for (int p = 0; p < L.count; ++p) {
-    hash[p] = fnv1a(L.data + p * n, n * sizeof(float));
-  }
-  int distinct = 0;
+  for (int p = 0; p < L.count; ++p) hash[p] = fnv1a(L.data + p * n, n * sizeof(float));
+  std::vector<int> distinct;
   for (int p = 0; p < L.count; ++p) {
     bool repeat = false;
-    for (int q = 0; q < p && !repeat; ++q)
-      repeat = hash[q] == hash[p] && std::equal(L.data + p * n, L.data + (p + 1) * n, L.data + q * n);
-    distinct += !repeat;
+    for (int q : distinct) {
+      if (hash[q] == hash[p] && std::equal(L.data + p * n, L.data + (p + 1) * n, L.data + q * n)) {
+        repeat = true;
+        break;
+      }
+    }
+    if (!repeat) distinct.push_back(p);
   }
   return distinct;
+}
+
+int distinctFrames(ConstStackView L) { return int(distinctFrameIndices(L).size()); }
+
+float saturationLevel(ConstStackView Y, double option, const char* who) {
+  require(option == kAutoSaturation || option > 0, who, ": saturation must be a positive level, +inf (none) or ",
+          "auto, got ", option);
+  if (option != kAutoSaturation) return option >= double(std::numeric_limits<float>::max())
+                                            ? std::numeric_limits<float>::infinity()
+                                            : float(option);
+  const std::size_t values = std::size_t(Y.count) * Y.frameStride();
+  float top = -std::numeric_limits<float>::infinity();
+  std::size_t atTop = 0, finite = 0;
+  for (std::size_t i = 0; i < values; ++i) {
+    const float v = Y.data[i];
+    if (!std::isfinite(v)) continue;
+    ++finite;
+    if (v > top) {
+      top = v;
+      atTop = 1;
+    } else if (v == top) {
+      ++atTop;
+    }
+  }
+  const bool clipped = top > 0 && atTop >= 4 && double(atTop) >= 1e-3 * double(finite);
+  return clipped ? top : std::numeric_limits<float>::infinity();
 }
 
 void addWarning(Ltm& ltm, const std::string& text) {
@@ -53,6 +81,19 @@ void addWarning(Ltm& ltm, const std::string& text) {
     std::get<std::string>(it->second) += "\n" + text;
 }
 
+void describeSaturation(Ltm& ltm, ConstStackView Y, float level, double option, std::int64_t saturated) {
+  Metadata& md = ltm.metadata();
+  md["saturated_observations"] = saturated;
+  if (!std::isfinite(level)) return;
+  md["saturation_level"] = double(level);
+  if (saturated == 0) return;
+  const double share = 100.0 * double(saturated) / double(std::max<std::size_t>(1, Y.count * Y.frameStride()));
+  addWarning(ltm, detail::concat("saturated: ", saturated, " observation(s) (", share, "%) at or above ", level,
+                                 option == kAutoSaturation ? " (found: the stack's maximum, reached that often)"
+                                                           : " (the given level)",
+                                 " were left out of their pixels' fits; pass saturation=None (+inf) to use them"));
+}
+
 Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, const BandedRecoveryOptions& opt) {
   checkAcquisition(Y, L, g, "recover_banded");
   const LightSeries light(L, "recover_banded");
@@ -60,12 +101,13 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const int P = Y.count, C = Y.channels, nu = g.nu();
   const int distinct = distinctFrames(L);  // repeated frames add no information
   const bool underdetermined = distinct <= nu;
+  const float saturation = saturationLevel(Y, opt.saturation, "recover_banded");
 
-  // Condition number of L_n above which (7) is exact but useless: 0.1% noise may reach the size
-  // of the signal (measured: natural light, P = 104 > nu, 3.9 dB with no other flag).
-  constexpr double kIllConditioned = 1e3, kSingular = 1e30;
+  // Condition number of L_n above which (7) is exact but useless (recovery/windows.h).
+  constexpr double kIllConditioned = kIllConditionedWindow;
   Ltm ltm = Ltm::zeros(g, C);
   std::atomic<std::int64_t> grams{0}, solves{0}, failures{0}, fallbacks{0}, missing{0}, factorisations{0};
+  std::atomic<std::int64_t> saturated{0};
   std::atomic<std::int64_t> illConditioned{0};
   double maxKkt = 0, maxCondition = 0;
   std::mutex kktMutex;
@@ -74,10 +116,9 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   struct Workspace {
     WindowFit fit;
     NnlsSolver solver, scratch;
-    Eigen::LLT<Eigen::MatrixXd> chol;  // of the window Gram, for its condition estimate
     Eigen::VectorXd y, b, x;
     std::vector<Eigen::VectorXd> previous;  // last solution per channel, in window-cell order
-    std::vector<char> finite;
+    std::vector<char> usable;
   };
   const int nthreads = resolveThreads(opt.threads);
   std::vector<Workspace> ws(nthreads);
@@ -85,7 +126,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     w.fit.reserve(nu, P);
     w.y.resize(P);
     w.previous.assign(C, Eigen::VectorXd::Zero(nu));
-    w.finite.resize(P);
+    w.usable.resize(P);
     for (NnlsSolver* s : {&w.solver, &w.scratch}) s->setTolerance(opt.tolerance).setPrimalDual(!underdetermined);
   }
 
@@ -104,13 +145,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
         w.solver.compute(w.fit.gram());
         ++grams;
         if (!underdetermined && n > 0) {
-          // κ(L_n) = κ(R) for G = RᵀR, bounded below by max r_ii / min r_ii: a cheap estimate (a
-          // quarter of an eigen-decomposition) that never over-states; a breakdown is singular.
-          w.chol.compute(w.fit.gram());
-          const Eigen::VectorXd r = w.chol.matrixLLT().diagonal();
-          const double lo = r.minCoeff(), hi = r.maxCoeff();
-          const double kappa =
-              w.chol.info() == Eigen::Success && lo > 0 ? std::min(kSingular, hi / lo) : kSingular;
+          const double kappa = conditionLowerBound(w.fit.gram());
           if (kappa > kIllConditioned) ++illConditioned;
           localCondition = std::max(localCondition, kappa);
         }
@@ -119,12 +154,13 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
           const int px = int(pix % g.camera().width), py = int(pix / g.camera().width);
           for (int c = 0; c < C; ++c) {
             if (light.planeOf(c) != plane) continue;
-            const bool allFinite = gatherObservation(Y, px, py, c, w.y, w.finite);
+            const ObservationGaps gaps = gatherObservation(Y, px, py, c, saturation, w.y, w.usable);
             NnlsSolver* solver = &w.solver;
-            if (!allFinite) {
-              ++missing;
+            if (gaps.any()) {
+              missing += gaps.nonFinite > 0;
+              saturated += gaps.saturated;
               // Leave the missing frames out of this pixel's fit only.
-              w.fit.maskedGram(w.finite);
+              w.fit.maskedGram(w.usable);
               w.scratch.compute(w.fit.maskedGramMatrix());
               solver = &w.scratch;
             }
@@ -168,6 +204,7 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["max_kkt_violation"] = maxKkt;
   md["pixels_missing_frames"] = missing.load();
   md["light_planes"] = std::int64_t(light.planes());
+  describeSaturation(ltm, Y, saturation, opt.saturation, saturated.load());
   if (!underdetermined) {
     md["max_window_condition"] = maxCondition;
     md["ill_conditioned_windows"] = illConditioned.load();

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <limits>
 #include <mutex>
 #include <vector>
 
@@ -27,8 +28,9 @@ LambdaRule lambdaRuleFromName(const std::string& name) {
 namespace {
 
 struct RunStats {
-  std::atomic<std::int64_t> grams{0}, solves{0}, failures{0}, missing{0}, iterations{0}, maxIterations{0};
+  std::atomic<std::int64_t> grams{0}, solves{0}, failures{0}, missing{0}, saturated{0}, iterations{0}, maxIterations{0};
   double maxKkt = 0;
+  float saturation = std::numeric_limits<float>::infinity();  // the level applied
 };
 
 // The per-pixel loop shared by both baselines (the same traversal as eq. 7): windows grouped
@@ -48,7 +50,7 @@ void solvePerPixel(ConstStackView Y, const LightSeries& light, const BandGeometr
     Solver solver, scratch;
     Eigen::VectorXd y, b, x;
     std::vector<Eigen::VectorXd> previous;  // last solution per channel, in window-cell order
-    std::vector<char> finite;
+    std::vector<char> usable;
   };
   const int nthreads = resolveThreads(threads);
   std::vector<Workspace> ws;
@@ -58,7 +60,7 @@ void solvePerPixel(ConstStackView Y, const LightSeries& light, const BandGeometr
     w.fit.reserve(nu, P);
     w.y.resize(P);
     w.previous.assign(C, Eigen::VectorXd::Zero(nu));
-    w.finite.resize(P);
+    w.usable.resize(P);
   }
 
   parallelFor(0, groups.rowCount(), nthreads, [&](std::int64_t row, int t) {
@@ -81,12 +83,13 @@ void solvePerPixel(ConstStackView Y, const LightSeries& light, const BandGeometr
           const int px = int(pix % g.camera().width), py = int(pix / g.camera().width);
           for (int c = 0; c < C; ++c) {
             if (light.planeOf(c) != plane) continue;
-            const bool allFinite = gatherObservation(Y, px, py, c, w.y, w.finite);
+            const ObservationGaps gaps = gatherObservation(Y, px, py, c, stats.saturation, w.y, w.usable);
             Solver* solver = &w.solver;
-            if (!allFinite) {
-              ++stats.missing;
+            if (gaps.any()) {
+              stats.missing += gaps.nonFinite > 0;
+              stats.saturated += gaps.saturated;
               // Leave the missing frames out of this pixel's fit only.
-              w.fit.maskedGram(w.finite);
+              w.fit.maskedGram(w.usable);
               w.scratch.setGram(w.fit.maskedGramMatrix(), w.fit, g.window());
               solver = &w.scratch;
             }
@@ -122,8 +125,10 @@ void checkLambda(LambdaRule rule, double lambda, const char* who) {
             " (lambda >= 1 zeroes every pixel)");
 }
 
-void describeRun(Ltm& ltm, const RunStats& s, const char* method, LambdaRule rule, double lambda, int P,
-                 int distinct, int nu, const char* who) {
+void describeRun(Ltm& ltm, const RunStats& s, const char* method, LambdaRule rule, double lambda, ConstStackView Y,
+                 double saturationOption, int distinct, int nu, const char* who) {
+  const int P = Y.count;
+  describeSaturation(ltm, Y, s.saturation, saturationOption, s.saturated.load());
   Metadata& md = ltm.metadata();
   md["method"] = std::string(method);
   md["lambda_rule"] = std::string(rule == LambdaRule::Relative ? "relative-to-lambda-max" : "fixed");
@@ -384,9 +389,10 @@ Ltm recoverL1L2(ConstStackView Y, ConstStackView L, const BandGeometry& g, const
   const LightSeries light(L, who);
   Ltm ltm = Ltm::zeros(g, Y.channels);
   RunStats stats;
+  stats.saturation = saturationLevel(Y, opt.saturation, who);
   solvePerPixel<L1L2Pixel>(Y, light, g, opt.threads, opt.progress, opt.warmStart, who, ltm, stats,
                            [&] { return L1L2Pixel(opt); });
-  describeRun(ltm, stats, "l1l2-nonneg", opt.lambdaRule, opt.lambda, Y.count, distinctFrames(L), g.nu(), who);
+  describeRun(ltm, stats, "l1l2-nonneg", opt.lambdaRule, opt.lambda, Y, opt.saturation, distinctFrames(L), g.nu(), who);
   return ltm;
 }
 
@@ -402,9 +408,10 @@ Ltm recoverBlockSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g
   const LightSeries light(L, who);
   Ltm ltm = Ltm::zeros(g, Y.channels);
   RunStats stats;
+  stats.saturation = saturationLevel(Y, opt.saturation, who);
   solvePerPixel<GroupLassoPixel>(Y, light, g, opt.threads, opt.progress, opt.warmStart, who, ltm, stats,
                                  [&] { return GroupLassoPixel(opt); });
-  describeRun(ltm, stats, "block-sparse-nonneg", opt.lambdaRule, opt.lambda, Y.count, distinctFrames(L), g.nu(),
+  describeRun(ltm, stats, "block-sparse-nonneg", opt.lambdaRule, opt.lambda, Y, opt.saturation, distinctFrames(L), g.nu(),
               who);
   Metadata& md = ltm.metadata();
   md["block"] = std::int64_t(opt.block);

@@ -216,6 +216,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
             "; caps must be >= 0");
 
   const LightSeries light(L, who);
+  const float saturation = saturationLevel(Y, opt.saturation, who);
   const int C = ltm.channels(), S = ltm.slots(), P = Y.count, w = g.window(), nu = w * w;
   const AtomSet& atoms = ltm.atoms();
   const int wd = atoms.window, off = ltm.atomOffset(), Wc = g.camera().width, Hc = g.camera().height;
@@ -249,7 +250,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
     Eigen::VectorXd y, w, wTry;
     Eigen::MatrixXd inv;
     std::vector<double> mass0, massSe;
-    std::vector<char> finite;
+    std::vector<char> finite;  // usable frames of the row's observation
     std::vector<const CodeTerm*> terms;
     std::vector<int> set, trial;
   };
@@ -298,18 +299,10 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
         }
         const int n = int(ws.terms.size());
         if (n == 0) continue;
-        // Observations; missing frames are left out (zero columns in B and y).
-        ws.y.resize(P);
-        bool allFinite = true;
-        for (int p = 0; p < P; ++p) {
-          const float v = Y.at(p, int(py), px, c);
-          const bool ok = std::isfinite(v);
-          allFinite &= ok;
-          ws.y[p] = ok ? double(v) : 0.0;
-        }
-        if (!allFinite) ++missing;
-        int frames = 0;
-        for (int p = 0; p < P; ++p) frames += std::isfinite(Y.at(p, int(py), px, c)) ? 1 : 0;
+        // Observations; missing and saturated frames are left out (zero rows in B and y).
+        const ObservationGaps gaps = gatherObservation(Y, px, int(py), c, saturation, ws.y, ws.finite);
+        if (gaps.nonFinite > 0) ++missing;
+        const int frames = P - gaps.nonFinite - gaps.saturated;
         f.Bt.setZero(P, n);
         f.h.assign(n, 0.0);
         for (int e = 0; e < n; ++e) {
@@ -326,9 +319,9 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
             }
           f.h[e] = onPlane;
         }
-        if (!allFinite)
+        if (gaps.any())
           for (int p = 0; p < P; ++p)
-            if (!std::isfinite(Y.at(p, int(py), px, c))) f.Bt.row(p).setZero();
+            if (!ws.finite[std::size_t(p)]) f.Bt.row(p).setZero();
         f.Q.noalias() = f.Bt.transpose() * f.Bt;
         f.q.noalias() = f.Bt.transpose() * ws.y;
         f.yy = ws.y.squaredNorm();

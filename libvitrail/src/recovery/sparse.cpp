@@ -130,6 +130,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
 
   const LightSeries light(L, "recover_sparse");
   const WindowGroups groups(g);
+  const float saturation = saturationLevel(Y, opt.saturation, "recover_sparse");
+  const std::vector<int> distinct = distinctFrameIndices(L);
   // Auto: the joint cone needs data that out-number the material's support cells (v², from
   // the dictionary's provenance; ν/2 when unknown) to choose among translated atoms.
   int supportCells = g.nu() / 2;
@@ -166,8 +168,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       for (int c = 0; c < C; ++c)
         for (int s = 0; s < S; ++s) caps[(n * C + c) * S + s] = opt.muMap.pixels()[n * C + c];
 
-  std::atomic<std::int64_t> solves{0}, failures{0}, fallbacks{0}, missing{0};
-  double maxKkt = 0;
+  std::atomic<std::int64_t> solves{0}, failures{0}, fallbacks{0}, missing{0}, saturated{0};
+  // Windows' conditioning, judged once (the first pass meets every window a later one does).
+  std::atomic<std::int64_t> windowsJudged{0}, illConditioned{0}, uniformUnseen{0};
+  bool judgeWindows = true;
+  double maxKkt = 0, maxCondition = 0, minUniformSeen = 1;
   std::mutex mergeMutex;
   const int passes = opt.muRule == MuRule::Auto ? 2 : 1;
   // The pruning pass (opt.prune) reports the last 1/(passes + 1) of the progress.
@@ -182,6 +187,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     Eigen::VectorXd y, bs, q, alpha, muv;  // bs: L_n y per slot
     std::vector<Eigen::VectorXd> previous;  // per (channel, config): last code
     Eigen::MatrixXd lnMasked, gramMasked;
+    std::vector<char> usable;
+    double maxCondition = 0, minUniformSeen = 1;
   };
   // Column generation (working_set.h) pays when the design is much larger than what a window's
   // codes use; below the set's capacity it would only add the checks.
@@ -225,6 +232,19 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     d.gram.setZero(stacked.rows(), stacked.rows());
     d.gram.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
     d.gram.triangularView<Eigen::StrictlyUpper>() = d.gram.transpose();
+    if (judgeWindows) {
+      // Slots that read one plane (coupled codes under white light) are one measurement: the
+      // slots are interchangeable there, which relighting by white light never sees.
+      std::vector<int> planes;
+      for (int s = 0; s < S; ++s)
+        if (std::find(planes.begin(), planes.end(), planeFor(c, s)) == planes.end()) planes.push_back(planeFor(c, s));
+      const WindowJudgement j = judgeWindow(planes.size() == std::size_t(S) ? stacked : d.ln[0], distinct);
+      ++windowsJudged;
+      if (j.condition > kIllConditionedCodes) ++illConditioned;
+      if (j.uniformSeen < kUniformLightUnseen) ++uniformUnseen;
+      w.maxCondition = std::max(w.maxCondition, j.condition);
+      w.minUniformSeen = std::min(w.minUniformSeen, j.uniformSeen);
+    }
     return d;
   };
 
@@ -274,20 +294,18 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 for (int s = 0; s < S; ++s) any |= bool(resolve[base + s]);
                 if (!any) continue;
               }
-              bool allFinite = true;
-              for (int p = 0; p < P; ++p) {
-                const float v = Y.at(p, py, px, c);
-                const bool ok = std::isfinite(v);
-                allFinite &= ok;
-                w.y[p] = ok ? v : 0.0;
-              }
-              if (!allFinite) {
-                // Leave the missing frames out of this pixel's fit only.
-                if (r == 0 && !capped) ++missing;
+              const ObservationGaps gaps = gatherObservation(Y, px, py, c, saturation, w.y, w.usable);
+              const bool complete = !gaps.any();
+              if (!complete) {
+                // Leave the missing and saturated frames out of this pixel's fit only.
+                if (r == 0 && judgeWindows) {
+                  missing += gaps.nonFinite > 0;
+                  saturated += gaps.saturated;
+                }
                 Eigen::MatrixXd stacked(std::int64_t(S) * nus, P);
                 for (int s = 0; s < S; ++s) stacked.middleRows(std::int64_t(s) * nus, nus) = wd.ln[s];
                 for (int p = 0; p < P; ++p)
-                  if (!std::isfinite(Y.at(p, py, px, c))) stacked.col(p).setZero();
+                  if (!w.usable[std::size_t(p)]) stacked.col(p).setZero();
                 w.gramMasked.setZero(stacked.rows(), stacked.rows());
                 w.gramMasked.selfadjointView<Eigen::Lower>().rankUpdate(stacked);
                 w.gramMasked.triangularView<Eigen::StrictlyUpper>() = w.gramMasked.transpose();
@@ -305,14 +323,14 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 info = set->solve(w.bs, w.muv, w.alpha, opt.warmStart);
                 if (set->usedFallback()) ++fallbacks;
                 localKkt = std::max(localKkt, set->kktViolation());
-                if (!allFinite) set->setGram(wd.gram);
+                if (!complete) set->setGram(wd.gram);
               } else {
                 for (int s = 0; s < S; ++s)
                   w.q.segment(std::int64_t(s) * Ks, Ks).noalias() = cfg.design * w.bs.segment(std::int64_t(s) * nus, nus);
                 info = solver.solve(w.q, w.muv, w.alpha, opt.warmStart);
                 if (solver.usedFallback()) ++fallbacks;
                 localKkt = std::max(localKkt, solver.kktViolation());
-                if (!allFinite) solver.computeWindow(wd.gram);
+                if (!complete) solver.computeWindow(wd.gram);
               }
               ++solves;
               if (info != SolverInfo::Success) ++failures;
@@ -341,6 +359,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       maxKkt = std::max(maxKkt, localKkt);
     });
     progress.throwIfCancelled("recover_sparse");
+    for (const Workspace& w : work) {
+      maxCondition = std::max(maxCondition, w.maxCondition);
+      minUniformSeen = std::min(minUniformSeen, w.minUniformSeen);
+    }
+    judgeWindows = false;
   };
 
   if (opt.muRule == MuRule::Auto) {
@@ -415,6 +438,12 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["fallbacks"] = fallbacks.load();
   md["max_kkt_violation"] = maxKkt;
   md["pixels_missing_frames"] = missing.load();
+  md["distinct_frames"] = std::int64_t(distinct.size());
+  md["max_window_condition"] = maxCondition;
+  md["ill_conditioned_windows"] = illConditioned.load();
+  md["min_uniform_light_seen"] = minUniformSeen;
+  md["uniform_light_unseen_windows"] = uniformUnseen.load();
+  describeSaturation(ltm, Y, saturation, opt.saturation, saturated.load());
   md["mean_terms"] = double(ltm.terms().size()) / double(std::max<std::size_t>(1, rows.size()));
   auto it = dict.metadata().find("material");
   if (it != dict.metadata().end()) md["material"] = it->second;
@@ -424,11 +453,25 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   if (missing.load() > 0)
     addWarning(ltm, detail::concat(missing.load(), " pixel-channel(s) had non-finite observations; those frames "
                                    "were skipped"));
+  if (illConditioned.load() > 0)
+    addWarning(ltm, detail::concat("ill-conditioned: ", illConditioned.load(), " of ", windowsJudged.load(),
+                                   " window(s) have cond(L_n) above ", kIllConditionedCodes, " (largest ", maxCondition,
+                                   "; 1e+30 = some lit direction never resolved) over their lit cells and ",
+                                   distinct.size(), " distinct frame(s): the data pin down too few directions for ",
+                                   "the codes there, and noise decides them. Use more (or less alike) frames."));
+  if (uniformUnseen.load() > 0)
+    addWarning(ltm, detail::concat("transmittance unresolved: in ", uniformUnseen.load(), " of ", windowsJudged.load(),
+                                   " window(s) the frames resolve less than ", kUniformLightUnseen,
+                                   " of uniform light (least ", minUniformSeen, "), which measures a pixel's "
+                                   "transmittance: only the prior bounds the codes' mass there, and relighting by "
+                                   "broad light (a floodlight, skies) is unreliable. Add frames with positive "
+                                   "light (a floodlit frame), or give mu."));
   if (opt.prune) {
     // Compact codes: backward elimination and refit on the same data, within the caps the
     // solves honoured (Auto: only the outlier rows were capped).
     CodePruningOptions po = opt.pruning;
     po.threads = opt.threads;
+    po.saturation = saturation;  // the same frames left out
     po.rowCaps.assign(caps.size(), kInf);
     if (opt.muRule == MuRule::Fixed || opt.muRule == MuRule::PerPixel) po.rowCaps = caps;
     if (opt.muRule == MuRule::Auto)

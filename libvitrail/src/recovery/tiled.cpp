@@ -515,6 +515,7 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
     CodePruningOptions po = o.sparse.pruning;
     po.threads = threads;
     po.progress = Progress();
+    po.saturation = o.sparse.saturation;
     po.rowCaps.assign(m.mass.size(), kInf);
     for (std::size_t row = 0; row < m.mass.size(); ++row)
       if (m.mass[row] > bounds[row % CS]) po.rowCaps[row] = bounds[row % CS];

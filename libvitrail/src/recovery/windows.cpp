@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "vitrail/recovery/windows.h"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
@@ -179,18 +180,61 @@ int resolvedDirections(const LightSeries& light, const BandGeometry& g) {
   return *mid;
 }
 
-bool gatherObservation(ConstStackView Y, int px, int py, int c, Eigen::VectorXd& y, std::vector<char>& finite) {
+ObservationGaps gatherObservation(ConstStackView Y, int px, int py, int c, float saturation, Eigen::VectorXd& y,
+                                  std::vector<char>& usable) {
   const int P = Y.count;
   y.resize(P);
-  finite.resize(std::size_t(P));
-  bool all = true;
+  usable.resize(std::size_t(P));
+  ObservationGaps gaps;
   for (int p = 0; p < P; ++p) {
     const float v = Y.at(p, py, px, c);
-    finite[std::size_t(p)] = std::isfinite(v);
-    all &= bool(finite[std::size_t(p)]);
-    y[p] = finite[std::size_t(p)] ? double(v) : 0.0;
+    const bool ok = usableObservation(v, saturation);
+    usable[std::size_t(p)] = ok;
+    if (!ok) ++(std::isfinite(v) ? gaps.saturated : gaps.nonFinite);
+    y[p] = ok ? double(v) : 0.0;
   }
-  return all;
+  return gaps;
+}
+
+double conditionLowerBound(const Eigen::MatrixXd& gram) {
+  if (gram.rows() == 0) return 1;
+  const Eigen::LLT<Eigen::MatrixXd> chol(gram);
+  if (chol.info() != Eigen::Success) return kSingularCondition;
+  const Eigen::VectorXd r = chol.matrixLLT().diagonal();
+  const double lo = r.minCoeff(), hi = r.maxCoeff();
+  return lo > 0 ? std::min(kSingularCondition, hi / lo) : kSingularCondition;
+}
+
+WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames) {
+  std::vector<int> lit;
+  for (int i = 0; i < int(ln.rows()); ++i)
+    if (ln.row(i).squaredNorm() > 0) lit.push_back(i);
+  WindowJudgement out;
+  if (lit.empty() || frames.empty()) return out;
+  const std::int64_t n = std::int64_t(lit.size());
+  Eigen::MatrixXd a(n, std::int64_t(frames.size()));
+  for (std::int64_t i = 0; i < n; ++i)
+    for (std::size_t p = 0; p < frames.size(); ++p) a(i, std::int64_t(p)) = ln(lit[std::size_t(i)], frames[p]);
+  // More frames than lit cells: the cells' Gram (its rank is what P resolves); else the frames'.
+  const bool cellSide = a.rows() <= a.cols();
+  const Eigen::MatrixXd gram = cellSide ? Eigen::MatrixXd(a * a.transpose()) : Eigen::MatrixXd(a.transpose() * a);
+  out.condition = conditionLowerBound(gram);
+  // 1ᵀ A (AᵀA + λ)⁻¹ Aᵀ 1 = 1ᵀ AAᵀ (AAᵀ + λ)⁻¹ 1 = n − λ 1ᵀ (AAᵀ + λ)⁻¹ 1.
+  const double lambda = 1e-4 * gram.trace();
+  Eigen::MatrixXd shifted = gram;
+  shifted.diagonal().array() += lambda;
+  const Eigen::LLT<Eigen::MatrixXd> chol(shifted);
+  if (chol.info() != Eigen::Success || !(lambda > 0)) return out;
+  double seen;
+  if (cellSide) {
+    const Eigen::VectorXd ones = Eigen::VectorXd::Ones(n);
+    seen = 1 - lambda * ones.dot(chol.solve(ones)) / double(n);
+  } else {
+    const Eigen::VectorXd b = a.colwise().sum().transpose();
+    seen = b.dot(chol.solve(b)) / double(n);
+  }
+  out.uniformSeen = std::clamp(seen, 0.0, 1.0);
+  return out;
 }
 
 }  // namespace vitrail

@@ -60,6 +60,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--method", choices=["banded", "sparse"],
                    help="banded: eq. (7), needs P > window^2 pairs; sparse: eqs. (10)-(12) in --dictionary, works "
                         "with fewer pairs (default: sparse when --dictionary is given, else banded)")
+    p.add_argument("--saturation", metavar="auto|none|LEVEL", default="auto",
+                   help="observations at or above LEVEL are left out of their pixel's fit (clipped values say "
+                        "only 'at least this'); auto finds a clip in the stack (its maximum, when at least 0.1%% "
+                        "of the values equal it), none uses every value (default: auto)")
     tl = p.add_argument_group("out-of-core recovery")
     tl.add_argument("--tile", type=positive_int, metavar="N",
                     help="recover tile by tile, N x N camera pixels each, reading only what each tile needs "
@@ -294,12 +298,26 @@ def _inputs_from_capture(path, camera, light, window) -> _Inputs:
 # ----------------------------------------------------------------------------------------------
 # recovery
 
+def _parse_saturation(text: str):
+    t = text.strip().lower()
+    if t in ("auto", "none"):
+        return None if t == "none" else "auto"
+    try:
+        value = float(t)
+    except ValueError:
+        raise CliError(f"--saturation: expected 'auto', 'none' or a positive level, got {text!r}") from None
+    if not value > 0:
+        raise CliError(f"--saturation: the level must be positive, got {text!r}")
+    return value
+
+
 def _recovery_options(args, D, mu) -> dict:
+    saturation = _parse_saturation(args.saturation)
     if D is None:
-        return {}
+        return dict(saturation=saturation)
     return dict(mu=None if mu == "unbounded" else mu, shift=1 if args.shift is None else args.shift,
                 shift_mode=args.shift_mode or "auto", coupled=args.coupled,
-                mu_scale=1.0 if args.mu_scale is None else args.mu_scale)
+                mu_scale=1.0 if args.mu_scale is None else args.mu_scale, saturation=saturation)
 
 
 def _recover_in_memory(inputs: _Inputs, g, D, options: dict, args):
@@ -316,7 +334,7 @@ def _recover_in_memory(inputs: _Inputs, g, D, options: dict, args):
     with Progress("recover", not args.quiet) as bar, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if D is None:
-            ltm = vitrail.recover_banded(Y, L, g, threads=args.threads, progress=bar)
+            ltm = vitrail.recover_banded(Y, L, g, threads=args.threads, progress=bar, **options)
         else:
             opts = dict(options)
             ltm = vitrail.recover_sparse(Y, L, g, D, opts.pop("mu"), opts.pop("shift"), threads=args.threads,

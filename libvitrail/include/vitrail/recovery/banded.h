@@ -36,8 +36,14 @@
 namespace vitrail {
 
 /// Options of `recoverBanded`.
+/// Option value of `saturation` (in every recovery's options): find the level in the stack.
+constexpr double kAutoSaturation = -1;
+
 struct BandedRecoveryOptions {
   int threads = 0;             ///< 0 = every core
+  /// Observations at or above this level are left out of their pixel's fit (`saturationLevel`:
+  /// kAutoSaturation finds a clip in the stack, +inf uses every finite value).
+  double saturation = kAutoSaturation;
   double tolerance = 1e-10;    ///< relative KKT tolerance of each NNLS solve
   bool warmStart = true;       ///< start each solve from the neighbouring pixel's free set
   Progress progress;           ///< fraction done; return false to cancel (throws Cancelled)
@@ -59,8 +65,22 @@ void checkAcquisition(ConstStackView Y, ConstStackView L, const BandGeometry& ge
 /// Number of distinct illumination frames (bit-identical frames counted once): a repeated frame
 /// adds no information, so under-determination is judged on this count, not on P.
 int distinctFrames(ConstStackView L);
+/// The distinct frames themselves: the first of each set of bit-identical ones, in order.
+std::vector<int> distinctFrameIndices(ConstStackView L);
+
+/// The level at or above which observations count as saturated, for a `saturation` option: a
+/// positive level as given; +inf none; kAutoSaturation the stack's largest finite value when at
+/// least 0.1 % of its finite values (and at least four) equal it exactly — a sensor's clip, which
+/// noisy unclipped data reach once — else none (+inf). A saturated value says only "at least
+/// this much": fitting it as the value biases every weight of the pixel low.
+/// \throw InvalidArgument (starting with `who`) for 0, NaN or a negative value other than auto.
+float saturationLevel(ConstStackView Y, double option, const char* who);
 
 /// Library warnings attached to an LTM's metadata under `warning` (one per line).
 void addWarning(Ltm& ltm, const std::string& text);
+
+/// Writes `saturated_observations` (and `saturation_level` when one applied) to the LTM's
+/// metadata, and a warning when observations were left out for it.
+void describeSaturation(Ltm& ltm, ConstStackView Y, float level, double option, std::int64_t saturated);
 
 }  // namespace vitrail

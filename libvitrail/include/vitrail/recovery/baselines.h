@@ -50,6 +50,7 @@
 #include "vitrail/model/image.h"
 #include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
+#include "vitrail/recovery/banded.h"
 
 namespace vitrail {
 
@@ -69,6 +70,7 @@ struct L1L2RecoveryOptions {
   LambdaRule lambdaRule = LambdaRule::Relative;
   double lambda = 0.05;                       ///< fraction of λ_max (Relative) or absolute λ (Fixed), ≥ 0
   double tolerance = 1e-10;                   ///< relative KKT tolerance of each NNLS solve
+  double saturation = kAutoSaturation;        ///< see BandedRecoveryOptions::saturation
   bool warmStart = true;                      ///< start from the neighbouring pixel's support
   Progress progress;                          ///< fraction done; return false to cancel
 };
@@ -86,6 +88,7 @@ struct BlockSparseRecoveryOptions {
   LambdaRule lambdaRule = LambdaRule::Relative;
   double lambda = 0.05;                       ///< fraction of λ_max (Relative) or absolute λ (Fixed), ≥ 0
   double tolerance = 1e-7;                    ///< relative KKT tolerance (see the file comment)
+  double saturation = kAutoSaturation;        ///< see BandedRecoveryOptions::saturation
   int maxIterations = 20000;                  ///< proximal-gradient iterations per solve
   bool warmStart = true;                      ///< start from the neighbouring pixel's solution
   Progress progress;

@@ -42,6 +42,7 @@
 #include "vitrail/model/image.h"
 #include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
+#include "vitrail/recovery/banded.h"
 
 namespace vitrail {
 
@@ -85,6 +86,9 @@ struct CodePruningOptions {
   int weightBits = kAutoWeightBits;
   /// Per row r (as `Ltm::rowIndex`) the l1 cap of its refit (+∞ = none); empty: no caps.
   std::vector<double> rowCaps;
+  /// Observations at or above this level are left out like missing ones (recovery/banded.h's
+  /// `saturationLevel`: kAutoSaturation finds a clip in the stack; +inf none).
+  double saturation = kAutoSaturation;
   int threads = 0;
   Progress progress;
 };

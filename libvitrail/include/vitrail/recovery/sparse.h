@@ -51,6 +51,7 @@
 #include "vitrail/model/image.h"
 #include "vitrail/model/ltm.h"
 #include "vitrail/model/parallel.h"
+#include "vitrail/recovery/banded.h"
 #include "vitrail/recovery/code_pruning.h"
 
 namespace vitrail {
@@ -86,6 +87,7 @@ struct SparseRecoveryOptions {
   double tolerance = 1e-8;    ///< relative KKT tolerance of each solve
   double dropBelow = 1e-6;    ///< code weights below this fraction of the row's largest are dropped
   bool warmStart = true;      ///< start from the neighbouring pixel's code
+  double saturation = kAutoSaturation;  ///< see BandedRecoveryOptions::saturation
   /// Solve on a working set of atoms (those the neighbouring pixels' codes use), each solution
   /// checked against the whole dictionary and re-solved with the violating atoms until none is
   /// left: the same certified optimum, at a fraction of the cost when the design has many more

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -65,9 +66,61 @@ class WindowGroups {
   std::vector<std::int64_t> rowStart_;
 };
 
-/// Pixel (px, py), channel c of the observations as y (P values, non-finite ones as 0) and
-/// `finite` (1 where the frame is usable). Returns whether every frame is.
-bool gatherObservation(ConstStackView Y, int px, int py, int c, Eigen::VectorXd& y, std::vector<char>& finite);
+/// Why some of a pixel's frames are left out of its fit.
+struct ObservationGaps {
+  int nonFinite = 0;  ///< NaN or ±inf: a dead pixel, a masked region
+  int saturated = 0;  ///< at or above the saturation level: the value says only "at least this"
+  bool any() const { return nonFinite + saturated > 0; }
+};
+
+/// Whether an observation enters a fit: finite and below the saturation level.
+inline bool usableObservation(float v, float saturation) { return std::isfinite(v) && v < saturation; }
+
+/// Pixel (px, py), channel c of the observations as y (P values, unusable ones as 0) and
+/// `usable` (1 where the frame enters the fit; see `usableObservation`, and `saturationLevel`
+/// in recovery/banded.h for the level, +inf for none).
+ObservationGaps gatherObservation(ConstStackView Y, int px, int py, int c, float saturation, Eigen::VectorXd& y,
+                                  std::vector<char>& usable);
+
+/// Condition number reported for a window some of whose directions are never lit (and the
+/// upper end of every estimate).
+constexpr double kSingularCondition = 1e30;
+
+/// A lower bound on κ(A) from the Gram G = AᵀA: max r_ii / min r_ii of its Cholesky factor R
+/// (κ(A) = κ(R), whose diagonal holds its eigenvalues): a quarter of an eigendecomposition's
+/// cost, never over-stating; kSingularCondition when G is not numerically positive definite.
+double conditionLowerBound(const Eigen::MatrixXd& gram);
+
+/// Condition number of L_n above which eq. (7) flags a window ill-conditioned: 0.1 % noise may
+/// then reach the size of the signal (measured: natural light, P = 104 > ν, 3.9 dB).
+constexpr double kIllConditionedWindow = 1e3;
+/// The same for the dictionary recoveries (eqs. 10–12), whose cone tolerates far worse: under
+/// real-sky frames windows reach 1e4 while eq. (10) relights at 21–23 dB; every case measured
+/// that fell below 5 dB was above 1e5 or flagged by kUniformLightUnseen (docs/decisions.md,
+/// "Stability flags").
+constexpr double kIllConditionedCodes = 1e5;
+
+/// Below this share of uniform light resolved (see WindowJudgement) a window's transmittance is
+/// flagged as left to the prior.
+constexpr double kUniformLightUnseen = 0.5;
+
+/// What a window's light can determine, judged on its lit rows and distinct frames.
+struct WindowJudgement {
+  /// Lower bound on κ(L_n) (conditionLowerBound of the smaller Gram).
+  double condition = kSingularCondition;
+  /// Share of the uniform light over the lit cells (the floodlight, 1) in the directions the
+  /// frames resolve above a (1 %)² energy floor: Σ s_i²/(s_i² + λ) (u_iᵀ1)² / n, λ = 10⁻⁴ tr G.
+  /// Non-negative unit-mass atoms make a code's l1 norm the pixel's transmittance, which is what
+  /// uniform light measures: positive light always shows it (≈ 1); a few zero-mean patterns
+  /// hardly do, and then nothing but the prior bounds the codes' mass (measured: ≤ 0.1 where
+  /// eq. 10 relit below 0 dB).
+  double uniformSeen = 0;
+};
+
+/// Judges the window whose measurement matrix is `ln` (rows: window cells, stacked over slots;
+/// columns: frames) on its lit rows and the frames in `frames` (distinct ones: a repeat adds
+/// nothing), from the smaller of its two Grams.
+WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames);
 
 /// L_n for a window of width w centred on light pixel (ax, ay): w² × P, the rows of cells
 /// outside the light plane left at zero.

@@ -59,12 +59,14 @@ std::string jobText(const StackSource& obs, const StackSource& light, const Band
   s << "geometry " << geometryText(g) << "\n";
   s << "tile " << o.tile << "\n";
   if (o.method == TiledMethod::Banded) {
-    s << "method banded tolerance " << exactText(o.banded.tolerance) << " warm_start " << o.banded.warmStart << "\n";
+    s << "method banded tolerance " << exactText(o.banded.tolerance) << " warm_start " << o.banded.warmStart
+      << " saturation " << exactText(o.banded.saturation) << "\n";
   } else {
     const SparseRecoveryOptions& p = o.sparse;
     s << "method sparse mu_rule " << int(p.muRule) << " mu " << exactText(p.mu) << " mu_scale " << exactText(p.muScale)
       << " shift " << p.shift << " shift_mode " << int(p.shiftMode) << " coupled " << p.coupled << " tolerance "
-      << exactText(p.tolerance) << " drop_below " << exactText(p.dropBelow) << " warm_start " << p.warmStart << "\n";
+      << exactText(p.tolerance) << " drop_below " << exactText(p.dropBelow) << " warm_start " << p.warmStart
+      << " saturation " << exactText(p.saturation) << "\n";
     s << "prune " << p.prune << " significance " << exactText(p.pruning.significance) << " max_rss_increase "
       << exactText(p.pruning.maxRssIncrease) << " max_terms " << p.pruning.maxTerms << " weight_bits "
       << p.pruning.weightBits << "\n";

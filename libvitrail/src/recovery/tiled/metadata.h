@@ -101,7 +101,7 @@ struct WarningSet {
   }
 };
 
-/// Tile metadata combined: integer counts summed, `max_*` maximised, means weighted by the tiles'
+/// Tile metadata combined: integer counts summed, `max_*` maximised, `min_*` minimised, means weighted by the tiles'
 /// pixels, other values (method, options, sizes) as the tiles report them (the largest for
 /// integers). Tiles whose light crop is dark in every frame are not solved (their rows are
 /// zero, as a whole-image run finds) and add no counts.
@@ -130,6 +130,7 @@ struct MetadataMerger {
       } else if (const auto* d = std::get_if<double>(&v)) {
         if (auto* o = std::get_if<double>(&it->second))
           if (k.rfind("max_", 0) == 0) *o = std::max(*o, *d);
+          else if (k.rfind("min_", 0) == 0) *o = std::min(*o, *d);
       }
     }
   }
