@@ -290,3 +290,7 @@ from .calibration import (  # noqa: E402,F401  (camera-to-light calibration; Ope
 )
 
 __all__ += ["Calibration", "calibrate", "calibrate_from_points", "calibration_frame_names", "calibration_patterns"]
+
+from .planning import CapturePlan, plan_capture  # noqa: E402,F401  (what a capture resolves, before recovery)
+
+__all__ += ["CapturePlan", "plan_capture"]

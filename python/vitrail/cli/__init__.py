@@ -4,6 +4,7 @@ Subcommands::
 
     vitrail simulate --out DIR            simulated acquisition: truth.exr, patterns.npy, observations.npy
     vitrail calibrate --manifest capture.toml   the camera-to-light map from structured-light frames
+    vitrail plan --illuminations L.npy [--dictionary D.exr] [--target DB]   what a capture resolves
     vitrail learn LTM.exr ... --out D.exr  a material dictionary (Algorithm 1)
     vitrail recover ... --out ltm.exr     eq. (7), or eqs. (10)-(12) with --dictionary
     vitrail recover --manifest capture.toml -o ltm.exr [--tile N]   from a folder of images
@@ -16,7 +17,7 @@ Exit codes: 0 success, 1 runtime failure (vitrail.Error, OSError), 2 bad usage o
 (including a ValueError from the library), 130 cancelled (Ctrl-C). Errors are written to stderr
 as ``vitrail <command>: error: <message>``.
 
-Each command is one module (simulate, calibrate, learn, recover, relight, info, manifest) with
+Each command is one module (simulate, calibrate, plan, learn, recover, relight, info, manifest) with
 ``add_parser(subparsers)``, which registers it with ``set_defaults(func=run, parser=...)``, and
 ``run(args)``; main() only parses and dispatches to ``args.func``.
 """
@@ -26,13 +27,13 @@ import argparse
 import sys
 from typing import Optional, Sequence
 
-from . import calibrate, info, learn, manifest, recover, relight, simulate
+from . import calibrate, info, learn, manifest, plan, recover, relight, simulate
 from ._args import Formatter
 from ._errors import EXIT_CANCELLED, EXIT_FAILURE, EXIT_USAGE, CliError
 
 __all__ = ["build_parser", "main"]
 
-_COMMANDS = (simulate, calibrate, learn, recover, relight, info, manifest)  # in the order --help lists them
+_COMMANDS = (simulate, calibrate, plan, learn, recover, relight, info, manifest)  # in the order --help lists them
 
 
 def build_parser() -> argparse.ArgumentParser:

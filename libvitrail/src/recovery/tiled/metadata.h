@@ -128,9 +128,10 @@ struct MetadataMerger {
       if (const auto* i = std::get_if<std::int64_t>(&v)) {
         if (auto* o = std::get_if<std::int64_t>(&it->second)) *o = isSameForEveryTile(k) ? std::max(*o, *i) : *o + *i;
       } else if (const auto* d = std::get_if<double>(&v)) {
-        if (auto* o = std::get_if<double>(&it->second))
+        if (auto* o = std::get_if<double>(&it->second)) {
           if (k.rfind("max_", 0) == 0) *o = std::max(*o, *d);
           else if (k.rfind("min_", 0) == 0) *o = std::min(*o, *d);
+        }
       }
     }
   }
