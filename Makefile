@@ -43,6 +43,7 @@ figures: bootstrap
 	  --chart $(FIGURES)/code_size_homogeneous.png --json $(RESULTS)/code_size_homogeneous.json
 	$(PY) bench/bench_recovery_choices.py --json $(RESULTS)/recovery_choices.json
 	$(PY) examples/natural_light_demo.py --out $(FIGURES)/natural
+	$(PY) examples/plan_capture_check.py --json $(RESULTS)/plan_capture.json
 	cp $(FIGURES)/natural/results.json $(RESULTS)/natural_light.json
 	$(PY) bench/bench_node.py --json $(RESULTS)/node.json
 
