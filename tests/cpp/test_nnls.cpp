@@ -198,6 +198,72 @@ TEST(NnlsSolver, WarmStartsAndPrimalDualOffReachTheSameObjective) {
   }
 }
 
+// A window under sky-like light: frames that are smooth mixtures of a few fields (singular
+// values falling over three decades, all positive), and a row of pixels whose sparse
+// non-negative rows move between neighbours, each solved warm from the one before.
+struct SkyWindow {
+  MatrixXd G;
+  std::vector<VectorXd> b;
+};
+SkyWindow skyWindow(std::mt19937_64& rng, int nu, int P, int pixels) {
+  const MatrixXd U = gaussian(nu, 12, rng).householderQr().householderQ() * MatrixXd::Identity(nu, 12);
+  MatrixXd mix = gaussian(12, P, rng);
+  for (int i = 0; i < 12; ++i) mix.row(i) *= std::pow(10.0, -3.0 * i / 11);
+  MatrixXd A = U * mix;
+  A.array() += 1.5 * A.cwiseAbs().maxCoeff();  // positive light with a bright mean
+  A += 1e-3 * gaussian(nu, P, rng);
+  SkyWindow w;
+  w.G = A * A.transpose();
+  std::uniform_int_distribution<int> cell(0, nu - 1);
+  for (int k = 0; k < pixels; ++k) {
+    VectorXd x = VectorXd::Zero(nu);
+    for (int j = 0; j < 16; ++j) x[cell(rng)] = uniformVec(1, 0.01, 0.1, rng)[0];
+    const VectorXd y = A.transpose() * x + 0.01 * x.sum() * gaussianVec(P, rng);
+    w.b.push_back(A * y);
+  }
+  return w;
+}
+
+TEST(NnlsSolver, WarmPathIsChosenPerGramAndEveryAnswerIsTheMinimiser) {
+  std::mt19937_64 rng(17);
+  for (const char* kind : {"sky", "gaussian"}) {
+    SkyWindow w;
+    if (std::string(kind) == "sky") {
+      w = skyWindow(rng, 81, 138, 24);
+    } else {
+      const Problem p = makeProblem("gaussian", rng, 138, 81);
+      w.G = p.G();
+      for (int k = 0; k < 24; ++k)
+        w.b.push_back(p.A.transpose() * (p.A * uniformVec(81, -0.2, 1, rng).cwiseMax(0) + 0.05 * gaussianVec(138, rng)));
+    }
+    NnlsSolver s(w.G), twin(w.G), cold(w.G);
+    VectorXd x = VectorXd::Zero(81), xt = x;
+    int warmLh = 0;
+    for (std::size_t k = 0; k < w.b.size(); ++k) {
+      ASSERT_EQ(s.solve(w.b[k], x, true), SolverInfo::Success) << kind << " pixel " << k;
+      EXPECT_LE(kktViolation(w.G, w.b[k], x), kKktTol) << kind;
+      // The probes (the Gram's first warm solves) always sweep.
+      if (k < 3) EXPECT_FALSE(s.usedWarmLawsonHanson()) << kind;
+      warmLh += s.usedWarmLawsonHanson();
+      VectorXd xc(81);
+      ASSERT_EQ(cold.solve(w.b[k], xc), SolverInfo::Success);
+      EXPECT_NEAR(s.objective(w.b[k], x), cold.objective(w.b[k], xc), 1e-9 * (std::abs(cold.objective(w.b[k], xc)) + 1));
+      // The path depends on the Gram's own solves only: the same sequence, the same bits.
+      twin.solve(w.b[k], xt, true);
+      ASSERT_EQ(x, xt) << kind << " pixel " << k;
+    }
+    if (std::string(kind) == "sky")
+      EXPECT_EQ(warmLh, int(w.b.size()) - 3) << "slow sweeps under sky-like light hand over to Lawson-Hanson";
+    else
+      EXPECT_EQ(warmLh, 0) << "well-conditioned Gaussian patterns keep the sweep";
+    // A new Gram probes again.
+    s.compute(w.G);
+    x.setZero();
+    s.solve(w.b[0], x, true);
+    EXPECT_FALSE(s.usedWarmLawsonHanson());
+  }
+}
+
 TEST(NnlsSolver, NonFiniteWarmStartIsIgnored) {
   std::mt19937_64 rng(6);
   const Problem p = makeProblem("gaussian", rng, 30, 10);

@@ -31,6 +31,8 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
   for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
   ridgeAbs_ = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
   fullFactor_ = FullFactor::NotYet;
+  warmPath_ = WarmPath::Probe;
+  probes_ = slowProbes_ = 0;
   chol_.reset(gram_.data(), n, n, ridgeAbs_);  // sizes the factor's storage (solve() re-points it)
   return *this;
 }
@@ -247,6 +249,7 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
   polished_ = false;
   breakdown_ = false;
   refine_ = false;
+  warmLawsonHanson_ = false;
   kkt_ = 0;
   if (!b.allFinite() || !gram_.allFinite()) {
     x.setZero();
@@ -257,6 +260,19 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
   kkt_ = std::numeric_limits<double>::infinity();
   chol_.reset(gram_.data(), n, n, ridgeAbs_);
   bool pdSettled = false;
+  if (primalDual_ && warmStart && warmPath_ == WarmPath::LawsonHanson) {
+    // This Gram's sweeps were slow: one variable a step from the neighbour's point. G is full
+    // rank here (the sweep is on), so a warm start loses nothing Lawson–Hanson from zero keeps.
+    warmLawsonHanson_ = true;
+    pivotTol_ = kPrecisePivot;
+    for (int i = 0; i < n; ++i)
+      if (!(x[i] > 0)) x[i] = 0;
+    if (lawsonHanson(b, x) == SolverInfo::Success && accept(b, x)) return info_ = SolverInfo::Success;
+    // Not certified: the full path below, from the best point seen.
+    fallback_ = true;
+    x = best_;
+    chol_.reset(gram_.data(), n, n, ridgeAbs_);
+  }
   if (primalDual_) {
     // The sweep admits nearly dependent columns (the ridge keeps their pivots positive): with
     // P > nu a nearly singular free block is an ill-conditioned window, not a rank deficiency,
@@ -273,6 +289,12 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
       for (int i = 0; i < n; ++i) free_[i] = z_[i] > 0;
     }
     pdSettled = started && primalDual(b, x);
+    if (warmStart && warmPath_ == WarmPath::Probe) {
+      // The majority of the Gram's first kProbes warm sweeps decides (the first alone starts
+      // from another window's solution and is no guide).
+      slowProbes_ += !pdSettled || iterations_ > kSlowSweeps;
+      if (++probes_ == kProbes) warmPath_ = 2 * slowProbes_ > kProbes ? WarmPath::LawsonHanson : WarmPath::Sweep;
+    }
     if (pdSettled && accept(b, x)) return info_ = SolverInfo::Success;
     fallback_ = true;
   }

@@ -18,6 +18,15 @@
 /// refinement against G itself (residuals in extended precision), and the sweep and then
 /// Lawson–Hanson run again from the best point. Well-conditioned problems never take that path.
 ///
+/// Warm starts pick their method per Gram: the first kProbes warm solves after `compute()` run
+/// the sweep; if most needed more than kSlowSweeps sweeps (or did not settle), the Gram's other
+/// warm solves run Lawson–Hanson from the warm point instead, which changes one variable a step. Under
+/// natural light (ill-conditioned windows, small supports that differ between neighbours) the
+/// sweep takes ~9 expensive sweeps and cycles on 5 % of the pixels, Lawson–Hanson ~22 cheap steps:
+/// half the time; under Gaussian patterns the sweep settles in ~4 and keeps the job (measured in
+/// docs/decisions.md, "NNLS warm starts"). Both reach the same certified minimiser; the choice
+/// depends only on the Gram's own solves, so results never depend on threads or schedule.
+///
 /// Convergence measure (`kktViolation()`), with \f$ g = Gx - b \f$ and
 /// \f$ s = \max(\|b\|_\infty,\ \max_i G_{ii}\, \|x\|_\infty) \f$ (both terms of g's size: for
 /// PSD G, \f$ |(Gx)_i| \le \max_i G_{ii} \|x\|_1 \f$):
@@ -71,6 +80,8 @@ class NnlsSolver {
   /// Whether the last solve needed the Lawson–Hanson fallback (or the sweep's answer missed
   /// the tolerance).
   bool usedFallback() const { return fallback_; }
+  /// Whether the last solve ran Lawson–Hanson from its warm start (see the file comment).
+  bool usedWarmLawsonHanson() const { return warmLawsonHanson_; }
   /// Whether the last solve needed the polishing stage (refined solves, see above).
   bool polished() const { return polished_; }
   /// kkt(x) of the last solve's answer (see above): ≤ tolerance exactly when it returned Success.
@@ -96,6 +107,9 @@ class NnlsSolver {
   // admitted: below the ridge's 1e-13, above the pivot's own rounding (~n ε for n ≤ 100s).
   static constexpr double kPrecisePivot = 1e-14;
   static constexpr int kRefineSteps = 3;
+  // A warm sweep that needs more sweeps than this hands the Gram's next warm solves to
+  // Lawson–Hanson from the warm point (see the file comment).
+  static constexpr int kSlowSweeps = 6, kProbes = 3;
 
   Eigen::MatrixXd gram_;
   dense::ActiveCholesky chol_;  // factor of the free block, updated as the free set changes
@@ -114,6 +128,9 @@ class NnlsSolver {
   int iterations_ = 0;
   bool fallback_ = false, polished_ = false;
   bool refine_ = false, breakdown_ = false;
+  bool warmLawsonHanson_ = false;  // the last solve's path
+  enum class WarmPath { Probe, Sweep, LawsonHanson } warmPath_ = WarmPath::Probe;  // per Gram
+  int probes_ = 0, slowProbes_ = 0;
   double pivotTol_ = dense::ActiveCholesky::kDependent;
   double kkt_ = 0;
 };
