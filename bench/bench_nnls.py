@@ -80,6 +80,9 @@ def main(argv=None):
     ap.add_argument("--patterns", type=int, default=105)
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--samples", type=int, default=2000, help="pixel-channels solved by the scipy loop")
+    ap.add_argument("--illumination", choices=["gaussian", "natural"], default="gaussian",
+                    help="controlled Gaussian patterns, or natural-light frames (sim.natural_illumination, "
+                         "coloured: one Gram per window and channel; ill-conditioned windows)")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each timing (median reported)")
     _peers.add_common_arguments(ap)
     args = ap.parse_args(argv)
@@ -90,7 +93,11 @@ def main(argv=None):
     g = vitrail.BandGeometry(camera_size=(args.camera, args.camera), light_size=(args.light, args.light),
                              window=args.window)
     truth = sim.glass(g, channels=3, material="heterogeneous", seed=3).ltm
-    L = sim.patterns("gaussian", args.patterns, light_size=g.light_size, channels=1, seed=4)
+    if args.illumination == "natural":
+        frames = sim.natural_illumination(g.light_size, frames=args.patterns, seed=4)
+        L = np.ascontiguousarray(frames[0] if isinstance(frames, tuple) else frames, dtype=np.float32)
+    else:
+        L = sim.patterns("gaussian", args.patterns, light_size=g.light_size, channels=1, seed=4)
     Y = sim.observe(truth, L, noise=args.noise, seed=5)
     C = Y.shape[3]
     n_pc = args.camera * args.camera * C

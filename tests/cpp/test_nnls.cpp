@@ -242,8 +242,11 @@ TEST(NnlsSolver, WarmPathIsChosenPerGramAndEveryAnswerIsTheMinimiser) {
     for (std::size_t k = 0; k < w.b.size(); ++k) {
       ASSERT_EQ(s.solve(w.b[k], x, true), SolverInfo::Success) << kind << " pixel " << k;
       EXPECT_LE(kktViolation(w.G, w.b[k], x), kKktTol) << kind;
-      // The probes (the Gram's first warm solves) always sweep.
-      if (k < 3) EXPECT_FALSE(s.usedWarmLawsonHanson()) << kind;
+      // The Gram's first warm solve always sweeps (then a cycling sweep, or most of three slow
+      // ones, hand over).
+      if (k == 0) {
+        EXPECT_FALSE(s.usedWarmLawsonHanson()) << kind;
+      }
       warmLh += s.usedWarmLawsonHanson();
       VectorXd xc(81);
       ASSERT_EQ(cold.solve(w.b[k], xc), SolverInfo::Success);
@@ -253,7 +256,7 @@ TEST(NnlsSolver, WarmPathIsChosenPerGramAndEveryAnswerIsTheMinimiser) {
       ASSERT_EQ(x, xt) << kind << " pixel " << k;
     }
     if (std::string(kind) == "sky")
-      EXPECT_EQ(warmLh, int(w.b.size()) - 3) << "slow sweeps under sky-like light hand over to Lawson-Hanson";
+      EXPECT_GE(warmLh, int(w.b.size()) - 3) << "slow sweeps under sky-like light hand over to Lawson-Hanson";
     else
       EXPECT_EQ(warmLh, 0) << "well-conditioned Gaussian patterns keep the sweep";
     // A new Gram probes again.

@@ -292,8 +292,10 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
     if (warmStart && warmPath_ == WarmPath::Probe) {
       // The majority of the Gram's first kProbes warm sweeps decides (the first alone starts
       // from another window's solution and is no guide).
+      // A sweep that cycles decides at once.
       slowProbes_ += !pdSettled || iterations_ > kSlowSweeps;
-      if (++probes_ == kProbes) warmPath_ = 2 * slowProbes_ > kProbes ? WarmPath::LawsonHanson : WarmPath::Sweep;
+      if (!pdSettled) warmPath_ = WarmPath::LawsonHanson;
+      else if (++probes_ == kProbes) warmPath_ = 2 * slowProbes_ > kProbes ? WarmPath::LawsonHanson : WarmPath::Sweep;
     }
     if (pdSettled && accept(b, x)) return info_ = SolverInfo::Success;
     fallback_ = true;
@@ -303,8 +305,12 @@ SolverInfo NnlsSolver::solve(const Eigen::Ref<const Eigen::VectorXd>& b, Eigen::
     // Lawson–Hanson from the origin (always feasible, always terminates). It keeps the free
     // columns independent, so for rank-deficient G (sweep off) the answer is a basic solution
     // (at most rank(G) non-zeros); a warm start could not promise that.
-    x.setZero();
-    pivotTol_ = dense::ActiveCholesky::kDependent;
+    // With the sweep on, G has full rank and a warm point (x is still the caller's: the sweep
+    // writes it only when it settles) is as good a start and far closer.
+    if (!(primalDual_ && warmStart)) x.setZero();
+    for (int i = 0; i < n; ++i)
+      if (!(x[i] > 0)) x[i] = 0;
+    pivotTol_ = primalDual_ && warmStart ? kPrecisePivot : dense::ActiveCholesky::kDependent;
     chol_.reset(gram_.data(), n, n, ridgeAbs_);
     lh = lawsonHanson(b, x);
     if (accept(b, x)) return info_ = SolverInfo::Success;

@@ -19,8 +19,10 @@
 /// Lawson–Hanson run again from the best point. Well-conditioned problems never take that path.
 ///
 /// Warm starts pick their method per Gram: the first kProbes warm solves after `compute()` run
-/// the sweep; if most needed more than kSlowSweeps sweeps (or did not settle), the Gram's other
-/// warm solves run Lawson–Hanson from the warm point instead, which changes one variable a step. Under
+/// the sweep; if one does not settle, or most needed more than kSlowSweeps sweeps, the Gram's
+/// other warm solves run Lawson–Hanson from the warm point instead, which changes one variable a
+/// step. A warm sweep that does not settle also hands over to Lawson–Hanson from the warm point
+/// (from zero only for a cold start or with the sweep off, where G may be rank-deficient). Under
 /// natural light (ill-conditioned windows, small supports that differ between neighbours) the
 /// sweep takes ~9 expensive sweeps and cycles on 5 % of the pixels, Lawson–Hanson ~22 cheap steps:
 /// half the time; under Gaussian patterns the sweep settles in ~4 and keeps the job (measured in
