@@ -194,12 +194,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         ``max_rss_increase``, ``max_terms`` and ``weight_bits``. ``prune=False`` keeps the
         solver's full codes.
     saturation : "auto", float or None
-        Observations at or above this level are left out of their pixel's fit, like missing
-        frames: a clipped value says only "at least this much", and fitting it as the value
-        biases the whole window low. "auto" (default) finds a clip in the stack — its largest
-        finite value, when at least 0.1% of the values (and four) equal it exactly; noisy data
-        that never clipped reach their maximum once. None uses every finite value. Reported as
-        ``metadata["saturated_observations"]`` and ``["saturation_level"]``, with a warning.
+        Clipped observations left out of their fit, as :func:`recover_banded`.
 
     Returns
     -------
