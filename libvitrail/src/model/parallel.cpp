@@ -8,9 +8,82 @@
 
 #ifdef _OPENMP
 #include <omp.h>
+#else
+#include <condition_variable>
+#include <cstdint>
+#include <unistd.h>
 #endif
 
 namespace vitrail {
+
+#ifndef _OPENMP
+namespace {
+
+// Builds without OpenMP (the portable wheel and Blender extension) keep their worker threads:
+// starting threads on every call cost ~35 µs each, more than relighting a 64² window takes.
+// One job at a time; a call that finds the pool busy (another caller thread, or a body that
+// calls parallelFor) starts threads of its own, as before.
+class WorkerPool {
+ public:
+  // The pool of this process: a forked child (a Dask worker) has none of its parent's threads,
+  // so it gets a pool of its own (the parent's is left as it was, never destroyed).
+  static WorkerPool& instance() {
+    static std::mutex guard;
+    static WorkerPool* pool = nullptr;
+    std::lock_guard<std::mutex> lock(guard);
+    if (!pool || pool->pid_ != ::getpid()) pool = new WorkerPool;
+    return *pool;
+  }
+
+  // Runs job(t) for t in [0, n) at once, t = 0 on the calling thread; false if busy.
+  bool run(int n, const std::function<void(int)>& job) {
+    std::unique_lock<std::mutex> busy(busy_, std::try_to_lock);
+    if (!busy.owns_lock()) return false;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      for (int id = workers_ + 1; id < n; ++id, ++workers_) std::thread([this, id] { loop(id); }).detach();
+      job_ = &job;
+      wanted_ = n - 1;
+      pending_ = n - 1;
+      ++generation_;
+    }
+    wake_.notify_all();
+    job(0);
+    std::unique_lock<std::mutex> lock(mutex_);
+    done_.wait(lock, [&] { return pending_ == 0; });
+    job_ = nullptr;
+    return true;
+  }
+
+ private:
+  WorkerPool() : pid_(::getpid()) {}
+  void loop(int id) {
+    std::uint64_t seen = 0;
+    for (;;) {
+      const std::function<void(int)>* job = nullptr;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        wake_.wait(lock, [&] { return generation_ != seen; });
+        seen = generation_;
+        if (id > wanted_) continue;  // not needed for this job
+        job = job_;
+      }
+      (*job)(id);
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (--pending_ == 0) done_.notify_one();
+    }
+  }
+
+  const pid_t pid_;
+  std::mutex busy_, mutex_;
+  std::condition_variable wake_, done_;
+  const std::function<void(int)>* job_ = nullptr;
+  int workers_ = 0, wanted_ = 0, pending_ = 0;
+  std::uint64_t generation_ = 0;
+};
+
+}  // namespace
+#endif
 
 int resolveThreads(int threads) {
   require(threads >= 0, "threads must be >= 0 (0 = all cores), got ", threads);
@@ -86,9 +159,14 @@ void parallelFor(std::int64_t begin, std::int64_t end, int threads,
       }
     }
   };
-  for (int t = 1; t < nt; ++t) pool.emplace_back(worker, t);
-  worker(0);
-  for (auto& th : pool) th.join();
+  const std::function<void(int)> job = worker;
+  if (nt == 1) {
+    worker(0);
+  } else if (!WorkerPool::instance().run(nt, job)) {
+    for (int t = 1; t < nt; ++t) pool.emplace_back(worker, t);
+    worker(0);
+    for (auto& th : pool) th.join();
+  }
 #endif
   if (failure) std::rethrow_exception(failure);
 }
