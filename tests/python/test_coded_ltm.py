@@ -48,7 +48,9 @@ def test_coded_relight_equals_decoded_relight(camera, light, coupled):
 @pytest.mark.parametrize("light_channels", [3, 1])
 def test_every_codes_kernel_equals_the_decoded_band(window, wd, affine, light_channels):
     rng = np.random.default_rng(window * 31 + wd)
-    camera, light = (23, 13), (11, 9)
+    # Large enough that relight uses a second thread even for 3 x 3 atoms (it keeps one for
+    # frames under 2 x 2.5e5 multiply-adds; 61 x 45 x 3 rows x 7 terms x 9 = 5.2e5).
+    camera, light = (61, 45), (29, 21)
     g, ltm, _ = random_coded(rng, camera, light, window=window, wd=wd, K=40, channels=3, terms_per_row=7, affine=affine)
     light_img = rng.random((light[1], light[0], light_channels)).astype(np.float32)
     a = ltm.relight(light_img, threads=1)
