@@ -6,6 +6,7 @@ runs as a subprocess: `vitrail manifest init`, `manifest check`, `recover --mani
 tiled), `relight --color-space --preview`; the recovered LTM's SNR is checked against the truth."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -194,3 +195,21 @@ def test_cancel_while_reading_images_exits_130(shoot, tmp_path, capsys, monkeypa
     monkeypatch.setattr(Progress, "__call__", interrupt)
     r = in_process(capsys, "recover", "--manifest", tmp_path / "c.toml", "-o", tmp_path / "never.exr")
     assert r.returncode == 130 and "cancelled" in r.stderr and not (tmp_path / "never.exr").exists()
+
+
+def test_plan_reads_a_capture_manifests_illuminations(shoot, tmp_path, capsys):
+    """`vitrail plan --manifest`: the manifest's window and illuminations (as read from the files,
+    linearised), the same plan as plan_capture on them."""
+    d, truth, Y, L, g = shoot
+    r = vitrail_cli("manifest", "init", d, "--observations", "obs_*.exr", "--illuminations", "light_*.png",
+                    "--window", WINDOW, "-o", tmp_path / "capture.toml")
+    assert r.returncode == 0, r.stderr
+    res = in_process(capsys, "plan", "--manifest", tmp_path / "capture.toml", "--json")
+    assert res.returncode == 0, res.stderr
+    plan = json.loads(res.stdout)
+    assert plan["frames"] == P and plan["window"] == WINDOW
+    _, Lm = vitrail.load_manifest(str(tmp_path / "capture.toml")).read_stacks()
+    expected = vitrail.plan_capture(Lm, g)
+    for k, v in expected.expected_db.items():
+        assert plan["expected_db"][k] == pytest.approx(v, abs=1e-9)
+    assert plan["resolved"] == expected.resolved == min(P, WINDOW * WINDOW)
