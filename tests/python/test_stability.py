@@ -402,3 +402,17 @@ def test_tolerances_are_the_defaults():
                  "block_sparse": vitrail.recover_block_sparse}
     for method, fn in functions.items():
         assert inspect.signature(fn).parameters["tolerance"].default == TOLERANCE[method], method
+
+
+def test_coupled_slots_reading_one_plane_are_judged_once(world):
+    """Eq. (12) with red and green light identical: those slots are one measurement (stacked,
+    they would make every window singular); well-conditioned light is not flagged."""
+    g, truth, D = world
+    L = np.empty((60, 10, 10, 3), np.float32)
+    L[..., 0] = L[..., 1] = np.abs(gaussian(g, 60, seed=30, channels=1)[..., 0])
+    L[..., 2] = np.abs(gaussian(g, 60, seed=31, channels=1)[..., 0])
+    Y = sim.observe(truth, L, noise=0.01, seed=32)
+    ltm, msgs = run("sparse_coupled", Y, L, g, D)
+    assert_graceful("sparse_coupled", ltm, msgs)
+    assert ltm.metadata["ill_conditioned_windows"] == 0, ltm.metadata["max_window_condition"]
+    assert ltm.metadata["max_window_condition"] < 1e3

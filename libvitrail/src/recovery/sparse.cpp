@@ -235,10 +235,18 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     if (judgeWindows) {
       // Slots that read one plane (coupled codes under white light) are one measurement: the
       // slots are interchangeable there, which relighting by white light never sees.
-      std::vector<int> planes;
+      std::vector<int> planes, slots;
       for (int s = 0; s < S; ++s)
-        if (std::find(planes.begin(), planes.end(), planeFor(c, s)) == planes.end()) planes.push_back(planeFor(c, s));
-      const WindowJudgement j = judgeWindow(planes.size() == std::size_t(S) ? stacked : d.ln[0], distinct);
+        if (std::find(planes.begin(), planes.end(), planeFor(c, s)) == planes.end()) {
+          planes.push_back(planeFor(c, s));
+          slots.push_back(s);
+        }
+      Eigen::MatrixXd judged;
+      if (slots.size() < std::size_t(S)) {
+        judged.resize(std::int64_t(slots.size()) * nus, P);
+        for (std::size_t i = 0; i < slots.size(); ++i) judged.middleRows(std::int64_t(i) * nus, nus) = d.ln[slots[i]];
+      }
+      const WindowJudgement j = judgeWindow(slots.size() == std::size_t(S) ? stacked : judged, distinct);
       ++windowsJudged;
       if (j.condition > kIllConditionedCodes) ++illConditioned;
       if (j.uniformSeen < kUniformLightUnseen) ++uniformUnseen;
