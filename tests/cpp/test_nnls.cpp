@@ -264,6 +264,19 @@ TEST(NnlsSolver, WarmPathIsChosenPerGramAndEveryAnswerIsTheMinimiser) {
     x.setZero();
     s.solve(w.b[0], x, true);
     EXPECT_FALSE(s.usedWarmLawsonHanson());
+    // Shared across Grams (a row of alike windows): the next Gram starts on the path chosen,
+    // until resetWarmPath().
+    NnlsSolver shared;
+    shared.setShareWarmPath(true).compute(w.G);
+    VectorXd xs = VectorXd::Zero(81);
+    for (std::size_t k = 0; k < w.b.size(); ++k) shared.solve(w.b[k], xs, true);
+    shared.compute(w.G);
+    shared.solve(w.b[0], xs, true);
+    EXPECT_EQ(shared.usedWarmLawsonHanson(), std::string(kind) == "sky") << kind;
+    EXPECT_LE(kktViolation(w.G, w.b[0], xs), kKktTol) << kind;
+    shared.resetWarmPath();
+    shared.solve(w.b[1], xs, true);
+    EXPECT_FALSE(shared.usedWarmLawsonHanson()) << kind;
   }
 }
 

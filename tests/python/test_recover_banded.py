@@ -355,3 +355,24 @@ def test_progress_exception_on_the_final_report_propagates():
     with pytest.raises(ZeroDivisionError, match="final report"):
         vitrail.recover_banded(Y, L, g, threads=1, progress=fail_at_end)
     assert seen[-1] == 1.0
+
+
+def test_sky_frames_same_bits_on_any_thread_count():
+    """Under sky frames the NNLS warm path switches to Lawson-Hanson per row of windows
+    (docs/decisions.md, "NNLS warm starts"); that choice must not depend on which thread ran the
+    row before: one thread and two give the same bits, and every solve is certified."""
+    import natural_like
+    import vitrail.simulate as sim
+
+    g = vitrail.BandGeometry(camera_size=(40, 36), light_size=(16, 14), window=9)
+    truth = sim.glass(g, channels=3, material="heterogeneous", seed=5).ltm
+    L = natural_like.frames(g.light_size, 100, seed=6)
+    Y = sim.observe(truth, L, noise=0.01, seed=7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", vitrail.VitrailWarning)  # skies: ill-conditioned windows
+        a = vitrail.recover_banded(Y, L, g, threads=1)
+        b = vitrail.recover_banded(Y, L, g, threads=2)
+    np.testing.assert_array_equal(a.band(), b.band())
+    assert a.metadata["solver_failures"] == 0 and a.metadata["max_kkt_violation"] <= 1e-10
+    # The path taken: fewer sweeps handed over than solves (most rows chose Lawson-Hanson).
+    assert a.metadata["fallbacks"] < 0.2 * a.metadata["solves"]

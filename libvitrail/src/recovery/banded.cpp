@@ -128,12 +128,14 @@ Ltm recoverBanded(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     w.previous.assign(C, Eigen::VectorXd::Zero(nu));
     w.usable.resize(P);
     for (NnlsSolver* s : {&w.solver, &w.scratch}) s->setTolerance(opt.tolerance).setPrimalDual(!underdetermined);
+    w.solver.setShareWarmPath(true);  // the windows of one row are alike (reset per row below)
   }
 
   parallelFor(0, groups.rowCount(), nthreads, [&](std::int64_t row, int t) {
     if (progress.cancelled()) return;
     Workspace& w = ws[t];
     for (auto& p : w.previous) p.setZero();
+    w.solver.resetWarmPath();
     double localKkt = 0, localCondition = 0;
     std::int64_t pixelsDone = 0;
     for (const WindowGroup& grp : groups.row(row)) {

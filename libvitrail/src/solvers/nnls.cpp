@@ -31,8 +31,7 @@ NnlsSolver& NnlsSolver::compute(const Eigen::Ref<const Eigen::MatrixXd>& gram) {
   for (int i = 0; i < n; ++i) maxDiag_ = std::max(maxDiag_, std::abs(gram_(i, i)));
   ridgeAbs_ = ridge_ * (maxDiag_ > 0 ? maxDiag_ : 1.0);
   fullFactor_ = FullFactor::NotYet;
-  warmPath_ = WarmPath::Probe;
-  probes_ = slowProbes_ = 0;
+  if (!shareWarmPath_) resetWarmPath();
   chol_.reset(gram_.data(), n, n, ridgeAbs_);  // sizes the factor's storage (solve() re-points it)
   return *this;
 }

@@ -27,7 +27,8 @@
 /// sweep takes ~9 expensive sweeps and cycles on 5 % of the pixels, Lawson–Hanson ~22 cheap steps:
 /// half the time; under Gaussian patterns the sweep settles in ~4 and keeps the job (measured in
 /// docs/decisions.md, "NNLS warm starts"). Both reach the same certified minimiser; the choice
-/// depends only on the Gram's own solves, so results never depend on threads or schedule.
+/// depends only on the Gram's own solves (or, with setShareWarmPath, on those since the last
+/// resetWarmPath), so results never depend on threads or schedule.
 ///
 /// Convergence measure (`kktViolation()`), with \f$ g = Gx - b \f$ and
 /// \f$ s = \max(\|b\|_\infty,\ \max_i G_{ii}\, \|x\|_\infty) \f$ (both terms of g's size: for
@@ -75,6 +76,13 @@ class NnlsSolver {
   /// rank-deficient G (P ≤ ν): Lawson–Hanson from zero (warm starts are then ignored) gives
   /// a basic minimiser (at most rank(G) non-zeros) rather than a ridge-flavoured dense one.
   NnlsSolver& setPrimalDual(bool on) { primalDual_ = on; return *this; }
+  /// Keep the warm path chosen on one Gram (see the file comment) for the Grams that follow,
+  /// until `resetWarmPath()` (default false: every `compute()` probes again). For a caller whose
+  /// neighbouring windows are alike, e.g. one row of windows (reset at each row, so that the
+  /// choice still depends only on that row's solves).
+  NnlsSolver& setShareWarmPath(bool on) { shareWarmPath_ = on; return *this; }
+  /// Probe again at the next warm solve.
+  void resetWarmPath() { warmPath_ = WarmPath::Probe, probes_ = slowProbes_ = 0; }
 
   SolverInfo info() const { return info_; }
   /// Free-set solves done by the last solve (sweeps plus Lawson–Hanson steps).
@@ -133,6 +141,7 @@ class NnlsSolver {
   bool warmLawsonHanson_ = false;  // the last solve's path
   enum class WarmPath { Probe, Sweep, LawsonHanson } warmPath_ = WarmPath::Probe;  // per Gram
   int probes_ = 0, slowProbes_ = 0;
+  bool shareWarmPath_ = false;
   double pivotTol_ = dense::ActiveCholesky::kDependent;
   double kkt_ = 0;
 };
