@@ -31,6 +31,7 @@ import hashlib
 import os
 import tempfile
 import time
+import uuid
 import weakref
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
@@ -268,6 +269,7 @@ def recover_tiled_distributed(observations, illuminations, geometry, output, *, 
     started = time.perf_counter()
     with _vitrail.TiledJob(obs_local, ill_local, geometry, output, role="owner", threads=threads, **options) as owner:
         key = hashlib.sha1((owner.scratch + "\n" + owner.descriptor).encode()).hexdigest()[:16]
+        run = uuid.uuid4().hex[:8]
         spec = _JobSpec(key, geometry, output, dict(options, scratch=owner.scratch), obs_spec, ill_spec)
         spec_future = client.scatter(spec, broadcast=True, hash=False)
         T, passes = owner.tiles, owner.passes
@@ -299,9 +301,12 @@ def recover_tiled_distributed(observations, illuminations, geometry, output, *, 
                     else:
                         todo.append(t)
                 report(done / total)
+                # Keys name the job and this run: a resume right after a cancel must not meet the
+                # cancelled run's tasks, still being released by the scheduler (it answered
+                # "cancelled for reason: lost dependencies" when both had the same keys).
                 futures = [client.submit(_compute_tile, spec_future, obs_data, ill_data, pass_, t, owner.tile_region(t),
                                          bounds, threads,
-                                         key=f"vitrail-{key}-{pass_}-{t}", retries=retries, pure=False)
+                                         key=f"vitrail-{key}-{run}-{pass_}-{t}", retries=retries, pure=False)
                            for t in todo]
                 pass_start, pass_done = time.perf_counter(), 0
                 for future in as_completed(futures):
