@@ -69,6 +69,11 @@ TEST(JudgeWindow, UniformSeenMatchesTheSvdFromEitherSide) {
       for (int p = 0; p < P; ++p) ln(i, p) = n(rng);
     const WindowJudgement j = judgeWindow(ln, allFrames(P));
     EXPECT_NEAR(j.uniformSeen, uniformSeenBySvd(ln.topRows(9)), 1e-9) << "P = " << P;
+    // Given ln lnᵀ (the recovery's window Gram), the same judgement without the product.
+    const MatrixXd gram = ln * ln.transpose();
+    const WindowJudgement g = judgeWindow(ln, allFrames(P), &gram);
+    EXPECT_NEAR(g.uniformSeen, j.uniformSeen, 1e-12) << "P = " << P;
+    EXPECT_NEAR(g.condition, j.condition, 1e-9 * j.condition) << "P = " << P;
     // Positive light always shows its mean: uniform light is almost entirely seen.
     const MatrixXd positive = ln.array().abs().matrix();
     EXPECT_GT(judgeWindow(positive, allFrames(P)).uniformSeen, 0.8) << "P = " << P;

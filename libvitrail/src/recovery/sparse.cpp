@@ -246,7 +246,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
         judged.resize(std::int64_t(slots.size()) * nus, P);
         for (std::size_t i = 0; i < slots.size(); ++i) judged.middleRows(std::int64_t(i) * nus, nus) = d.ln[slots[i]];
       }
-      const WindowJudgement j = judgeWindow(slots.size() == std::size_t(S) ? stacked : judged, distinct);
+      const bool all = slots.size() == std::size_t(S);
+      const WindowJudgement j = judgeWindow(all ? stacked : judged, distinct, all ? &d.gram : nullptr);
       ++windowsJudged;
       if (j.condition > kIllConditionedCodes) ++illConditioned;
       if (j.uniformSeen < kUniformLightUnseen) ++uniformUnseen;

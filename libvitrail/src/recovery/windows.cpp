@@ -205,19 +205,26 @@ double conditionLowerBound(const Eigen::MatrixXd& gram) {
   return lo > 0 ? std::min(kSingularCondition, hi / lo) : kSingularCondition;
 }
 
-WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames) {
+WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames, const Eigen::MatrixXd* full) {
   std::vector<int> lit;
   for (int i = 0; i < int(ln.rows()); ++i)
     if (ln.row(i).squaredNorm() > 0) lit.push_back(i);
   WindowJudgement out;
   if (lit.empty() || frames.empty()) return out;
-  const std::int64_t n = std::int64_t(lit.size());
-  Eigen::MatrixXd a(n, std::int64_t(frames.size()));
-  for (std::int64_t i = 0; i < n; ++i)
-    for (std::size_t p = 0; p < frames.size(); ++p) a(i, std::int64_t(p)) = ln(lit[std::size_t(i)], frames[p]);
+  const std::int64_t n = std::int64_t(lit.size()), P = std::int64_t(frames.size());
   // More frames than lit cells: the cells' Gram (its rank is what P resolves); else the frames'.
-  const bool cellSide = a.rows() <= a.cols();
-  const Eigen::MatrixXd gram = cellSide ? Eigen::MatrixXd(a * a.transpose()) : Eigen::MatrixXd(a.transpose() * a);
+  const bool cellSide = n <= P;
+  Eigen::MatrixXd a, gram;
+  if (cellSide && full && P == ln.cols()) {
+    gram.resize(n, n);  // every frame distinct: the lit block of ln lnᵀ
+    for (std::int64_t j = 0; j < n; ++j)
+      for (std::int64_t i = 0; i < n; ++i) gram(i, j) = (*full)(lit[std::size_t(i)], lit[std::size_t(j)]);
+  } else {
+    a.resize(n, P);
+    for (std::int64_t i = 0; i < n; ++i)
+      for (std::int64_t p = 0; p < P; ++p) a(i, p) = ln(lit[std::size_t(i)], frames[std::size_t(p)]);
+    gram = cellSide ? Eigen::MatrixXd(a * a.transpose()) : Eigen::MatrixXd(a.transpose() * a);
+  }
   out.condition = conditionLowerBound(gram);
   // 1ᵀ A (AᵀA + λ)⁻¹ Aᵀ 1 = 1ᵀ AAᵀ (AAᵀ + λ)⁻¹ 1 = n − λ 1ᵀ (AAᵀ + λ)⁻¹ 1.
   const double lambda = 1e-4 * gram.trace();

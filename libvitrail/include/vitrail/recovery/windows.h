@@ -119,8 +119,10 @@ struct WindowJudgement {
 
 /// Judges the window whose measurement matrix is `ln` (rows: window cells, stacked over slots;
 /// columns: frames) on its lit rows and the frames in `frames` (distinct ones: a repeat adds
-/// nothing), from the smaller of its two Grams.
-WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames);
+/// nothing), from the smaller of its two Grams. `gram`, when given, is ln lnᵀ: with every frame
+/// distinct its lit block is the cells' Gram, and no product is formed again.
+WindowJudgement judgeWindow(const Eigen::MatrixXd& ln, const std::vector<int>& frames,
+                            const Eigen::MatrixXd* gram = nullptr);
 
 /// L_n for a window of width w centred on light pixel (ax, ay): w² × P, the rows of cells
 /// outside the light plane left at zero.
