@@ -4,6 +4,7 @@
 #include <algorithm>
 
 #include "vitrail/model/error.h"
+#include "vitrail/model/parallel.h"
 
 namespace vitrail::detail {
 
@@ -29,6 +30,11 @@ void checkLight(const BandGeometry& g, int channels, ConstImageView light, const
           "x", light.height, " but the LTM's light plane is ", g.light().width, "x", g.light().height);
   require(light.channels == channels || light.channels == 1, who, ": light has ", light.channels,
           " channel(s); expected ", channels, " or 1");
+}
+
+int frameThreads(double macs, int threads) {
+  constexpr double kMinMacs = 2.5e5;
+  return std::max(1, std::min(resolveThreads(threads), int(macs / kMinMacs)));
 }
 
 }  // namespace vitrail::detail

@@ -27,4 +27,8 @@ void padLight(ConstImageView light, int pad, PaddedLight& out);
 /// Throws InvalidArgument unless `light` is the geometry's light plane with `channels` or 1 channels.
 void checkLight(const BandGeometry& g, int channels, ConstImageView light, const char* who);
 
+/// Threads for one frame of about `macs` multiply-adds: each gets at least 2.5e5 (a second thread
+/// costs more than a small frame's work: 32² grey band, 0.023 ms on one, 0.043 on two).
+int frameThreads(double macs, int threads);
+
 }  // namespace vitrail::detail

@@ -22,6 +22,7 @@ namespace {
 
 using namespace relight_kernels;
 using detail::checkLight;
+using detail::frameThreads;
 using detail::PaddedLight;
 
 // Every p×p patch whose top-left (padded coordinates) is (i, j), for i < dh, j < dw, laid out
@@ -651,7 +652,8 @@ void PreparedRelighter::relight(ConstImageView light, ImageView out) const {
     const std::size_t perThread = std::size_t(Cl) * (q + 1);
     if (m.windows.size() < perThread * resolveThreads(m.threads)) m.windows.assign(perThread * resolveThreads(m.threads), 0.f);
     const bool low = !m.rowLow.empty();
-    parallelFor(0, lp.height, m.threads, [&](std::int64_t v, int tid) {
+    const int threads = frameThreads(double(m.rows) * q, m.threads);
+    parallelFor(0, lp.height, threads, [&](std::int64_t v, int tid) {
       float* win = m.windows.data() + perThread * tid;
       float* sums = win + std::size_t(Cl) * q;
       for (int u = 0; u < lp.width; ++u) {

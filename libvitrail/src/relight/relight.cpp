@@ -240,13 +240,10 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   PaddedLight planes;
   detail::padLight(light, g.halfWindow(), planes);
   const int Wc = g.camera().width;
-  // A second thread costs more than a small frame's work (measured, 32² grey banded window:
-  // 0.023 ms on one, 0.043 on two): each thread gets at least kMinMacs multiply-adds.
-  constexpr double kMinMacs = 2.5e5;
-  const double macs = ltm.kind() == LtmKind::Coded
-                          ? double(ltm.terms().size()) * ltm.atoms().window * ltm.atoms().window
-                          : double(g.cameraPixels()) * ltm.channels() * g.nu();
-  threads = std::max(1, std::min(resolveThreads(threads), int(macs / kMinMacs)));
+  threads = detail::frameThreads(ltm.kind() == LtmKind::Coded
+                                     ? double(ltm.terms().size()) * ltm.atoms().window * ltm.atoms().window
+                                     : double(g.cameraPixels()) * ltm.channels() * g.nu(),
+                                 threads);
   if (ltm.kind() == LtmKind::Coded) {
     const int o = ltm.atomOffset();
     // Window slots: light columns for unshifted atoms, the shifts of the current anchor otherwise.
