@@ -630,6 +630,44 @@ TEST(L1BallFactored, BitIdenticalToFactoredGram) {
   }
 }
 
+TEST(L1BallFactored, GramBlockIsTheSupportsQ) {
+  // What recover_sparse's pruning reads after a solve: Q over the solution's support, from the
+  // column cache (and over variables never cached, formed on demand), symmetric, in both modes.
+  std::mt19937 rng(23);
+  for (int groups : {1, 3}) {
+    const int Kd = 40, nu = 9, P = 12;
+    const MatrixXd D = uniformMatrix(Kd, nu, rng), L = uniformMatrix(groups * nu, P, rng);
+    const MatrixXd G = L * L.transpose();
+    const MatrixXd Q = L1BallSolver::factoredGram(D, G, groups);
+    L1BallSolver lazy, full(Q, groups);
+    lazy.setDictionary(D, groups).computeWindow(G);
+    VectorXd y = uniformMatrix(P, 1, rng);
+    MatrixXd A(groups * Kd, P);
+    for (int c = 0; c < groups; ++c) A.middleRows(c * Kd, Kd) = D * L.middleRows(c * nu, nu);
+    const VectorXd q = A * y;
+    VectorXd a(groups * Kd);
+    ASSERT_EQ(lazy.solve(q, caps(groups, 0.5), a), SolverInfo::Success);
+    std::vector<int> vars;
+    for (int k = 0; k < groups * Kd; ++k)
+      if (a[k] > 0) vars.push_back(k);
+    vars.push_back(groups * Kd - 1);  // perhaps never cached
+    vars.push_back(0);
+    ASSERT_GE(vars.size(), 3u);
+    MatrixXd block, blockFull;
+    lazy.gramBlock(vars.data(), int(vars.size()), block);
+    full.gramBlock(vars.data(), int(vars.size()), blockFull);
+    ASSERT_EQ(block.rows(), std::int64_t(vars.size()));
+    for (std::size_t i = 0; i < vars.size(); ++i)
+      for (std::size_t j = 0; j < vars.size(); ++j) {
+        EXPECT_NEAR(block(i, j), Q(vars[i], vars[j]), 1e-12 * Q.cwiseAbs().maxCoeff());
+        EXPECT_EQ(block(i, j), block(j, i));
+        EXPECT_NEAR(blockFull(i, j), Q(vars[i], vars[j]), 1e-12 * Q.cwiseAbs().maxCoeff());
+      }
+    const int bad = groups * Kd;
+    EXPECT_THROW(lazy.gramBlock(&bad, 1, block), InvalidArgument);
+  }
+}
+
 TEST(DenseKernels, ProductColumnsBitsDoNotDependOnTheBatch) {
   // A column formed alone, in a batch, or at another position of a batch: the same bits; and the
   // product itself agrees with Eigen's to rounding. 70 rows: two full panels and a padded one.

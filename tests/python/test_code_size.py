@@ -109,6 +109,43 @@ def test_keep_mass_restores_each_rows_full_fit_mass(case):
     assert checked >= 8
 
 
+@pytest.mark.parametrize("opts", [dict(), dict(coupled=True), dict(shift=1, shift_mode="joint")])
+def test_pruning_in_the_solves_equals_prune_codes_on_the_data(case, opts):
+    """recover_sparse prunes each row from the quadratic its solve left in the solver (Q = A_F G
+    A_F^T from the column cache), prune_codes from the observations (B B^T): the same problem to
+    rounding, so the same terms and rounded weights and the same figures. A missing observation
+    exercises the masked Gram; mu unbounded, as prune_codes takes no caps."""
+    g, target, D, L, Y, full = case
+    if opts.get("coupled"):
+        L = np.repeat(L, 3, axis=3) * np.array([1.0, 0.8, 0.6], np.float32)
+        band = target.ltm.band()[:, :, :, None] * np.array([0.3, 0.5, 0.2], np.float32)[None, None, None, :, None, None]
+        Y = sim.observe(vitrail.Ltm.from_band(np.ascontiguousarray(band), g, True), L, noise=0.01, seed=6)
+    Y = Y.copy()
+    Y[5, 3, 4, 1] = np.nan
+    pruned = vitrail._vitrail.recover_sparse(Y, L, g, D, mu="unbounded", **opts)
+    unpruned = vitrail._vitrail.recover_sparse(Y, L, g, D, mu="unbounded", prune=False, **opts)
+    ref = vitrail.prune_codes(unpruned, Y, L)
+    assert pruned.metadata["prune"] == 1 and pruned.metadata["pruned_elimination"] == 1
+    assert pruned.metadata["mean_terms"] < 0.75 * unpruned.metadata["mean_terms"]
+    a, b = pruned.codes(), ref.codes()
+    for key in ("row_start", "atom", "dx", "dy", "weight"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    for key in ("pruned_terms_before", "pruned_resolved_directions", "mean_terms"):
+        assert pruned.metadata[key] == ref.metadata[key], key
+    for key in ("mean_weight_bits", "pruned_mean_rss_increase"):
+        assert pruned.metadata[key] == pytest.approx(ref.metadata[key], rel=1e-6, abs=1e-12), key
+
+
+def test_pruning_in_the_solves_keeps_a_fixed_cap(case):
+    g, target, D, L, Y, full = case
+    pruned = vitrail.recover_sparse(Y, L, g, D, mu=0.5)
+    codes = pruned.codes()
+    starts = codes["row_start"].astype(np.int64)
+    masses = np.add.reduceat(codes["weight"].astype(np.float64), starts[:-1][np.diff(starts) > 0])
+    assert masses.max() <= 0.5 and masses.max() > 0.45  # the cap binds, and holds after the refit
+    assert pruned.metadata["mean_terms"] < 0.75 * vitrail.recover_sparse(Y, L, g, D, mu=0.5, prune=False).metadata["mean_terms"]
+
+
 def test_fewer_terms_no_relit_psnr_loss_and_a_smaller_file(case, tmp_path):
     g, target, D, L, Y, full = case
     compact = vitrail.recover_sparse(Y, L, g, D)  # the default: pruned

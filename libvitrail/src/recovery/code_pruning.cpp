@@ -219,18 +219,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
 
   Metadata md = ltm.metadata();
   Ltm out = Ltm::fromCodes(g, C, ltm.atomSet(), std::move(rowStart), std::move(terms), ltm.coupling());
-  md["mean_terms"] = report.meanTermsAfter;
-  md["pruned_terms_before"] = report.termsBefore;
-  md["pruned_mean_terms_before"] = report.meanTermsBefore;
-  md["pruned_significance"] = opt.significance;
-  md["pruned_max_rss_increase"] = opt.maxRssIncrease;
-  md["pruned_max_terms"] = std::int64_t(opt.maxTerms);
-  md["pruned_mean_rss_increase"] = report.meanRssIncrease;
-  md["pruned_resolved_directions"] = std::int64_t(resolved);
-  md["pruned_elimination"] = std::int64_t(eliminate ? 1 : 0);
-  if (opt.weightBits >= 0) md["weight_bits"] = std::int64_t(opt.weightBits);
-  else md["weight_bits"] = std::string("auto");
-  md["mean_weight_bits"] = report.meanWeightBits;
+  detail::describePruning(md, report, opt);
   out.metadata() = std::move(md);
   out.setColorSpace(ltm.colorSpace());
   ltm = std::move(out);

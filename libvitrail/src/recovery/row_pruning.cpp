@@ -269,4 +269,19 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
   }
 }
 
+void describePruning(Metadata& md, const CodePruningReport& report, const CodePruningOptions& opt) {
+  md["mean_terms"] = report.meanTermsAfter;
+  md["pruned_terms_before"] = report.termsBefore;
+  md["pruned_mean_terms_before"] = report.meanTermsBefore;
+  md["pruned_significance"] = opt.significance;
+  md["pruned_max_rss_increase"] = opt.maxRssIncrease;
+  md["pruned_max_terms"] = std::int64_t(opt.maxTerms);
+  md["pruned_mean_rss_increase"] = report.meanRssIncrease;
+  md["pruned_resolved_directions"] = std::int64_t(report.resolvedDirections);
+  md["pruned_elimination"] = std::int64_t(report.eliminated ? 1 : 0);
+  if (opt.weightBits >= 0) md["weight_bits"] = std::int64_t(opt.weightBits);
+  else md["weight_bits"] = std::string("auto");
+  md["mean_weight_bits"] = report.meanWeightBits;
+}
+
 }  // namespace vitrail::detail

@@ -64,4 +64,7 @@ class RowPruner {
   std::vector<std::pair<int, double>> kept_;
 };
 
+/// Writes a pruning's figures to `md`: `mean_terms` and the `pruned_*`, `weight_bits` keys.
+void describePruning(Metadata& md, const CodePruningReport& report, const CodePruningOptions& opt);
+
 }  // namespace vitrail::detail

@@ -12,6 +12,7 @@
 #include "vitrail/recovery/banded.h"
 #include "vitrail/recovery/windows.h"
 #include "vitrail/solvers/l1ball.h"
+#include "row_pruning.h"
 #include "working_set.h"
 
 namespace vitrail {
@@ -44,6 +45,7 @@ std::shared_ptr<const AtomSet> atomSetOf(const Dictionary& dict) {
 namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // Capacity of a working set of atoms (per channel and configuration). Measured on
 // bench_sparse.py's scale problem (K = 1024, P = 138 natural frames, 4.4 camera pixels per light
 // pixel): 128 atoms refill constantly (the codes of one row of windows use ~90, a third new per
@@ -175,8 +177,24 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   double maxKkt = 0, maxCondition = 0, minUniformSeen = 1;
   std::mutex mergeMutex;
   const int passes = opt.muRule == MuRule::Auto ? 2 : 1;
-  // The pruning pass (opt.prune) reports the last 1/(passes + 1) of the progress.
-  const int stages = passes + (opt.prune ? 1 : 0);
+  // Pruning (opt.prune) runs in the solves' loop, on the quadratic each solve leaves in its
+  // solver (row_pruning.h), wherever a row's terms all come from one solve (R = 1). Eq. (11)'s
+  // average of translated windows combines R solves a row; it is pruned in a pass of its own
+  // (prune_codes, on the data), which reports the last 1/(passes + 1) of the progress.
+  const bool pruneInLoop = opt.prune && R == 1;
+  const bool prunePass = opt.prune && !pruneInLoop;
+  const int stages = passes + (prunePass ? 1 : 0);
+  CodePruningOptions pruning = opt.pruning;
+  pruning.saturation = saturation;
+  const int pruneResolved = pruneInLoop ? resolvedDirections(light, outGeometry) : 0;
+  const bool pruneEliminate = pruning.minResolvedFraction <= 0 ||
+                              pruneResolved >= pruning.minResolvedFraction * std::min(P, outGeometry.nu());
+  // Per (pixel, channel), from the row's final solve: terms before pruning, the refit's RSS
+  // increase (NaN: none) and the weight bits (−1: no terms). Summed in row order at the end, so
+  // the metadata do not depend on the schedule.
+  std::vector<std::int64_t> rowTermsBefore(pruneInLoop ? std::size_t(N) * C : 0, 0);
+  std::vector<double> rowRssIncrease(pruneInLoop ? std::size_t(N) * C : 0, kNaN);
+  std::vector<int> rowBits(pruneInLoop ? std::size_t(N) * C : 0, -1);
   ProgressTracker progress(N * stages, opt.progress);
   const int nthreads = resolveThreads(opt.threads);
 
@@ -188,6 +206,14 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     std::vector<Eigen::VectorXd> previous;  // per (channel, config): last code
     Eigen::MatrixXd lnMasked, gramMasked;
     std::vector<char> usable;
+    // In-loop pruning: the solved row's terms, their (slot, design atom) and its quadratic.
+    std::vector<CodeTerm> raw;
+    std::vector<std::pair<int, int>> rawVars;
+    std::vector<int> solverVars;
+    std::vector<char> inside;  // window cells on the light plane (the terms' on-plane mass)
+    detail::RowProblem row;
+    detail::RowPruner pruner;
+    detail::PrunedRow pruned;
     double maxCondition = 0, minUniformSeen = 1;
   };
   // Column generation (working_set.h) pays when the design is much larger than what a window's
@@ -255,6 +281,83 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       w.minUniformSeen = std::min(w.minUniformSeen, j.uniformSeen);
     }
     return d;
+  };
+
+  // The cap a row's refit honours: the solve's, except auto's outliers-only caps (the other rows
+  // of its second pass are solved at their own first-fit mass, which is no constraint).
+  auto pruneCap = [&](std::size_t i) {
+    if (opt.muRule == MuRule::Fixed || opt.muRule == MuRule::PerPixel) return caps[i];
+    if (opt.muRule == MuRule::Auto && !resolve.empty() && resolve[i]) return caps[i];
+    return kInf;
+  };
+  // Prunes the row (pixel, channel c) that the last solve (over `set`, or `solver` when null)
+  // produced: the solution in w.alpha, its data in w.bs / w.y. Writes rows[base .. base + S).
+  auto pruneSolved = [&](Workspace& w, const SolveConfig& cfg, detail::AtomWorkingSet* set, L1BallSolver& solver,
+                         int px, int py, int c, std::size_t base, int frames) {
+    detail::RowProblem& rp = w.row;
+    w.raw.clear();
+    w.rawVars.clear();
+    rp.slot.clear();
+    rp.cap.assign(S, kInf);
+    rp.capped = false;
+    for (int s = 0; s < S; ++s) {
+      // The negligible weights go first, as the unpruned path drops them (dropBelow).
+      float top = 0;
+      for (int j = 0; j < Ks; ++j) top = std::max(top, float(w.alpha[std::int64_t(s) * Ks + j]));
+      const float cut = float(opt.dropBelow) * top;
+      for (int j = 0; j < Ks; ++j) {
+        const double a = w.alpha[std::int64_t(s) * Ks + j];
+        if (!(a > 0) || !(float(a) > cut)) continue;
+        CodeTerm term = cfg.terms[j];
+        term.weight = float(a);
+        w.raw.push_back(term);
+        w.rawVars.emplace_back(s, j);
+        rp.slot.push_back(s);
+      }
+      rp.cap[s] = pruneCap(base + s);
+      rp.capped = rp.capped || std::isfinite(rp.cap[s]);
+    }
+    const std::size_t pc = std::size_t(py) * Wc + px;
+    const std::size_t rowId = pc * C + c;
+    const int n = int(w.raw.size());
+    rowTermsBefore[rowId] = n;
+    for (int s = 0; s < S; ++s) rows[base + s].clear();
+    rowRssIncrease[rowId] = kNaN;
+    rowBits[rowId] = -1;
+    if (n == 0) return;
+    if (set) {
+      set->supportGram(w.rawVars, rp.Q);
+    } else {
+      w.solverVars.resize(std::size_t(n));
+      for (int e = 0; e < n; ++e) w.solverVars[e] = w.rawVars[e].first * Ks + w.rawVars[e].second;
+      solver.gramBlock(w.solverVars.data(), n, rp.Q);
+    }
+    // q = B y and the on-plane masses, from the design rows (ν each).
+    const Anchor a = outGeometry.anchor(px, py);
+    w.inside.resize(std::size_t(nus));
+    for (int ci = 0; ci < wsw; ++ci)
+      for (int cj = 0; cj < wsw; ++cj) w.inside[std::size_t(ci) * wsw + cj] = outGeometry.cellInside(a, ci, cj);
+    rp.q.resize(n);
+    rp.h.assign(std::size_t(n), 0.0);
+    for (int e = 0; e < n; ++e) {
+      const auto [s, j] = w.rawVars[e];
+      const auto d = cfg.design.row(j);
+      rp.q[e] = d.dot(w.bs.segment(std::int64_t(s) * nus, nus).transpose());
+      double h = 0;
+      for (int m = 0; m < nus; ++m)
+        if (w.inside[std::size_t(m)]) h += d[m];
+      rp.h[std::size_t(e)] = h;
+    }
+    rp.yy = w.y.squaredNorm();
+    rp.frames = frames;
+    w.pruner.prune(rp, S, pruneEliminate, pruning, w.pruned);
+    if (w.pruned.hasRss) rowRssIncrease[rowId] = w.pruned.rssIncrease;
+    rowBits[rowId] = w.pruned.bits;
+    for (const auto& [e, weight] : w.pruned.kept) {
+      CodeTerm term = w.raw[std::size_t(e)];
+      term.weight = weight;
+      rows[base + std::size_t(rp.slot[std::size_t(e)])].push_back(term);
+    }
   };
 
   auto runPass = [&](bool capped) {
@@ -328,10 +431,12 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               Eigen::VectorXd& prev = w.previous[std::size_t(c) * R + r];
               w.alpha = prev;
               SolverInfo info;
+              const int frames = P - gaps.nonFinite - gaps.saturated;
               if (set) {
                 info = set->solve(w.bs, w.muv, w.alpha, opt.warmStart);
                 if (set->usedFallback()) ++fallbacks;
                 localKkt = std::max(localKkt, set->kktViolation());
+                if (pruneInLoop) pruneSolved(w, cfg, set, solver, px, py, c, base, frames);
                 if (!complete) set->setGram(wd.gram);
               } else {
                 for (int s = 0; s < S; ++s)
@@ -339,6 +444,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                 info = solver.solve(w.q, w.muv, w.alpha, opt.warmStart);
                 if (solver.usedFallback()) ++fallbacks;
                 localKkt = std::max(localKkt, solver.kktViolation());
+                if (pruneInLoop) pruneSolved(w, cfg, nullptr, solver, px, py, c, base, frames);
                 if (!complete) solver.computeWindow(wd.gram);
               }
               ++solves;
@@ -347,7 +453,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               if (!capped && opt.muRule == MuRule::Auto)
                 for (int s = 0; s < S; ++s)
                   firstMass[base + s] += termScale * w.alpha.segment(std::int64_t(s) * Ks, Ks).sum();
-              for (int s = 0; s < S; ++s) {
+              for (int s = 0; s < S && !pruneInLoop; ++s) {
                 std::vector<CodeTerm>& out = rows[base + s];
                 if (r == 0) out.clear();
                 for (int j = 0; j < Ks; ++j) {
@@ -402,7 +508,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       }
   }
   runPass(opt.muRule != MuRule::Unbounded);
-  if (!opt.prune) progress.finish();
+  if (!prunePass) progress.finish();
   progress.throwIfCancelled("recover_sparse");
 
   // Prune negligible weights, then flatten into the coded layout.
@@ -410,6 +516,10 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   std::vector<CodeTerm> terms;
   std::size_t total = 0;
   for (auto& r : rows) {
+    if (pruneInLoop) {  // pruned rows hold no negligible weights
+      total += r.size();
+      continue;
+    }
     float top = 0;
     for (const auto& t : r) top = std::max(top, t.weight);
     const float cut = float(opt.dropBelow) * top;
@@ -475,7 +585,26 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
                                    "transmittance: only the prior bounds the codes' mass there, and relighting by "
                                    "broad light (a floodlight, skies) is unreliable. Add frames with positive "
                                    "light (a floodlit frame), or give mu."));
-  if (opt.prune) {
+  if (pruneInLoop) {
+    CodePruningReport report;
+    double rssSum = 0, bitsSum = 0;
+    std::int64_t rssRows = 0, bitRows = 0;
+    for (std::size_t i = 0; i < rowTermsBefore.size(); ++i) {
+      report.termsBefore += rowTermsBefore[i];
+      if (!std::isnan(rowRssIncrease[i])) rssSum += rowRssIncrease[i], ++rssRows;
+      if (rowBits[i] >= 0) bitsSum += rowBits[i], ++bitRows;
+    }
+    const std::size_t rowCount = rows.size();
+    report.termsAfter = std::int64_t(ltm.terms().size());
+    report.meanTermsBefore = double(report.termsBefore) / double(std::max<std::size_t>(1, rowCount));
+    report.meanTermsAfter = double(report.termsAfter) / double(std::max<std::size_t>(1, rowCount));
+    report.meanRssIncrease = rssRows > 0 ? rssSum / double(rssRows) : 0.0;
+    report.meanWeightBits = bitRows > 0 ? bitsSum / double(bitRows) : 0.0;
+    report.resolvedDirections = pruneResolved;
+    report.eliminated = pruneEliminate;
+    detail::describePruning(md, report, pruning);
+    md["prune"] = std::int64_t(1);
+  } else if (opt.prune) {
     // Compact codes: backward elimination and refit on the same data, within the caps the
     // solves honoured (Auto: only the outlier rows were capped).
     CodePruningOptions po = opt.pruning;

@@ -5,6 +5,8 @@
 #include <cmath>
 #include <limits>
 
+#include "vitrail/model/error.h"
+
 namespace vitrail::detail {
 
 namespace {
@@ -110,6 +112,16 @@ void AtomWorkingSet::sync() {
     solver_.computeWindow(*gram_);
     windowed_ = true;
   }
+}
+
+void AtomWorkingSet::supportGram(const std::vector<std::pair<int, int>>& terms, Eigen::MatrixXd& Q) {
+  vars_.resize(terms.size());
+  for (std::size_t e = 0; e < terms.size(); ++e) {
+    const int j = slotOf_[terms[e].second];
+    require(j >= 0, "AtomWorkingSet::supportGram: atom ", terms[e].second, " is not in the set");
+    vars_[e] = terms[e].first * capacity_ + j;
+  }
+  solver_.gramBlock(vars_.data(), int(vars_.size()), Q);
 }
 
 SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd& mu, Eigen::VectorXd& alpha,

@@ -47,6 +47,10 @@ class AtomWorkingSet {
   /// (if warm) and the solution. Same contract as L1BallSolver::solve over the whole design.
   SolverInfo solve(const Eigen::VectorXd& b, const Eigen::VectorXd& mu, Eigen::VectorXd& alpha, bool warm);
 
+  /// Q of the last solve's problem restricted to `terms` (slot, design atom), each in the set
+  /// (every atom of the last solution is): from the restricted solver's column cache.
+  void supportGram(const std::vector<std::pair<int, int>>& terms, Eigen::MatrixXd& Q);
+
   /// Of the last solve, over the whole dictionary.
   double kktViolation() const { return kkt_; }
   bool usedFallback() const { return fallback_; }
@@ -73,7 +77,7 @@ class AtomWorkingSet {
   L1BallSolver solver_;      // over `capacity_` rows: W's atoms, then zero atoms (they never join)
   Eigen::MatrixXd sub_;      // capacity × ν_s, the solver's dictionary
   Eigen::VectorXd qW_, aW_, u_, v_, g_, row_;
-  std::vector<int> keep_;
+  std::vector<int> keep_, vars_;
   std::vector<std::pair<double, int>> violators_;
   double kkt_ = 0;
   bool fallback_ = false;

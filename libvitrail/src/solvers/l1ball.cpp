@@ -312,6 +312,21 @@ void L1BallSolver::prefetchColumns(const int* ks, int n) {
   if (m > 0) formColumns(batch, m);
 }
 
+void L1BallSolver::gramBlock(const int* vars, int n, Eigen::MatrixXd& out) {
+  requireReady("L1BallSolver::gramBlock");
+  for (int a = 0; a < n; ++a)
+    require(vars[a] >= 0 && vars[a] < K_, "L1BallSolver::gramBlock: variable ", vars[a], " is outside [0, ", K_, ")");
+  out.resize(n, n);
+  prefetchColumns(vars, n);
+  for (int b = 0; b < n; ++b) {
+    const double* col = column(vars[b]);
+    for (int a = 0; a < n; ++a) out(a, b) = col[vars[a]];
+  }
+  // Columns formed apart agree to rounding only.
+  for (int b = 0; b < n; ++b)
+    for (int a = b + 1; a < n; ++a) out(a, b) = out(b, a) = 0.5 * (out(a, b) + out(b, a));
+}
+
 const double* L1BallSolver::column(int k) {
   if (!factored_) return gram_.data() + std::size_t(k) * K_;
   int s = slotOf_[k];

@@ -205,6 +205,12 @@ class L1BallSolver {
   bool factored() const { return factored_; }
   int maxSupport() const { return cap_; }
 
+  /// Q restricted to variables `vars[0..n)`: out(a, b) = Q(vars[a], vars[b]), symmetric. In the
+  /// factored mode from the column cache (a solution's support is cached after its solve;
+  /// missing columns are formed). For callers that refit a solution on its support (recover_sparse's
+  /// code pruning) without forming its design again.
+  void gramBlock(const int* vars, int n, Eigen::MatrixXd& out);
+
   /// \f$ \tfrac12 \alpha^\top Q\alpha - q^\top\alpha \f$ for any α (allocates; not for inner loops).
   double objective(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& alpha) const;
 
