@@ -102,14 +102,17 @@ def test_tiles_whose_light_is_dark_everywhere_are_zero_like_a_whole_image_run(tm
         vitrail.recover_tiled(Y, np.zeros_like(L), g, tmp_path / "z.exr", tile=8)
 
 
-@pytest.mark.parametrize("mu,prune", [("auto", False), (0.7, False), ("auto", True), ("unbounded", True)])
-def test_sparse_tiled_equals_whole_image(tmp_path, mu, prune):
+@pytest.mark.parametrize("mu,prune,shift", [("auto", False, 1), (0.7, False, 1), ("auto", True, 1), ("unbounded", True, 1),
+                                            ("auto", True, 0), ("auto", False, 0)])
+def test_sparse_tiled_equals_whole_image(tmp_path, mu, prune, shift):
+    """shift 1 (eq. 11's average of translated windows) prunes in a pass over the data; shift 0
+    prunes in the solves' loop, auto's first pass and its capped re-solves alike."""
     g, Y, L, D = sparse_problem()
-    opts = dict(mu=mu, shift=1, shift_mode="average", prune=prune)
+    opts = dict(mu=mu, shift=shift, shift_mode="average", prune=prune)
     whole = vitrail._vitrail.recover_sparse(Y, L, g, D, **opts)  # the native call takes every option
     report = vitrail.recover_tiled(Y, L, g, tmp_path / "t.exr", method="sparse", dictionary=D, tile=8, **opts)
     tiled = vitrail.load(str(tmp_path / "t.exr"))
-    assert tiled.kind == "coded" and tiled.geometry.window == 5
+    assert tiled.kind == "coded" and tiled.geometry.window == 3 + 2 * shift
     a, b = tiled.decode().band(), whole.decode().band()
     row_gap = np.abs(a - b).reshape(*a.shape[:3], -1).max(axis=3) / np.abs(b).max()
     if not prune:

@@ -108,7 +108,7 @@ struct WindowData {
 }  // namespace
 
 Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, const Dictionary& dict,
-                  const SparseRecoveryOptions& opt) {
+                  const SparseRecoveryOptions& opt, std::vector<double>* solvedMasses) {
   checkAcquisition(Y, L, g, "recover_sparse");
   require(!dict.empty(), "recover_sparse: the dictionary is empty");
   require(g.window() == dict.window(), "recover_sparse: the geometry's window is ", g.window(),
@@ -186,7 +186,9 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const int stages = passes + (prunePass ? 1 : 0);
   CodePruningOptions pruning = opt.pruning;
   pruning.saturation = saturation;
-  const int pruneResolved = pruneInLoop ? resolvedDirections(light, outGeometry) : 0;
+  const int pruneResolved = !pruneInLoop                      ? 0
+                            : pruning.resolvedDirections >= 0 ? pruning.resolvedDirections
+                                                              : resolvedDirections(light, outGeometry);
   const bool pruneEliminate = pruning.minResolvedFraction <= 0 ||
                               pruneResolved >= pruning.minResolvedFraction * std::min(P, outGeometry.nu());
   // Per (pixel, channel), from the row's final solve: terms before pruning, the refit's RSS
@@ -453,6 +455,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               if (!capped && opt.muRule == MuRule::Auto)
                 for (int s = 0; s < S; ++s)
                   firstMass[base + s] += termScale * w.alpha.segment(std::int64_t(s) * Ks, Ks).sum();
+              if (solvedMasses)
+                for (int s = 0; s < S; ++s) {
+                  double& m = (*solvedMasses)[base + s];
+                  m = (r == 0 ? 0.0 : m) + termScale * w.alpha.segment(std::int64_t(s) * Ks, Ks).sum();
+                }
               for (int s = 0; s < S && !pruneInLoop; ++s) {
                 std::vector<CodeTerm>& out = rows[base + s];
                 if (r == 0) out.clear();
@@ -481,6 +488,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     judgeWindows = false;
   };
 
+  if (solvedMasses) solvedMasses->assign(std::size_t(N) * C * S, 0.0);
   if (opt.muRule == MuRule::Auto) {
     firstMass.assign(std::size_t(N) * C * S, 0.0);
     runPass(false);

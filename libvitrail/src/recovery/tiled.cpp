@@ -21,6 +21,7 @@
 #include "tiled/radix_select.h"
 #include "tiled/scratch.h"
 #include "vitrail/model/atomic_file.h"
+#include "vitrail/recovery/windows.h"
 
 namespace vitrail {
 
@@ -201,7 +202,8 @@ struct TiledJob::Impl {
   }
 
   Ltm solveTile(const TileGeometry& tg, const ImageStack& Y, const ImageStack& L, MuRule rule, const Image* muMap,
-                double dropBelow, bool prune, const Progress& cb, int innerThreads) const;
+                double dropBelow, bool prune, const Progress& cb, int innerThreads,
+                std::vector<double>* masses = nullptr, int resolved = -1) const;
   Image cropMu(const Region& r) const;
   TileData toTileData(const Ltm& ltm, const Region& r) const;
   void pruneNegligible(TileData& d) const;
@@ -303,7 +305,7 @@ void TiledJob::Impl::openScratch() {
 // whole-image run solves as all-zero rows (the recoveries refuse an all-zero stack outright).
 Ltm TiledJob::Impl::solveTile(const TileGeometry& tg, const ImageStack& Y, const ImageStack& L, MuRule rule,
                               const Image* muMap, double dropBelow, bool prune, const Progress& cb,
-                              int innerThreads) const {
+                              int innerThreads, std::vector<double>* masses, int resolved) const {
   if (isDark(L)) {
     const BandGeometry tgo = tg.geometry.withWindow(outGeometry.window());
     const Coupling cp = S > 1 ? Coupling::Coupled : Coupling::PerChannel;
@@ -326,8 +328,9 @@ Ltm TiledJob::Impl::solveTile(const TileGeometry& tg, const ImageStack& Y, const
   so.muRule = rule;
   so.dropBelow = dropBelow;
   so.prune = prune;
+  so.pruning.resolvedDirections = resolved;
   if (rule == MuRule::PerPixel) so.muMap = *muMap;
-  return recoverSparse(Y.view(), L.view(), tg.geometry, *o.dictionary, so);
+  return recoverSparse(Y.view(), L.view(), tg.geometry, *o.dictionary, so, masses);
 }
 
 Image TiledJob::Impl::cropMu(const Region& r) const {
@@ -383,24 +386,24 @@ void TiledJob::Impl::computeFirst(int t, const Progress& progress) {
   const ImageStack L = readRegion(light, tg.light, threads);
   Image mu;
   if (sparse && o.sparse.muRule == MuRule::PerPixel) mu = cropMu(r);
-  // Auto's first pass keeps the raw solves: their masses are ranked, pruning comes last.
+  // Auto's first pass: the uncapped solves, pruned as they are solved (recoverSparse prunes in
+  // its solves' loop; without pruning they are kept raw), and their masses before pruning — the
+  // transmittance estimates ranked across tiles. The outlier rows are solved again, capped, in
+  // the second pass.
+  std::vector<double> masses;
   const Ltm ltm = solveTile(tg, Y, L, autoMu ? MuRule::Unbounded : o.sparse.muRule, &mu,
-                            autoMu ? 0.0 : o.sparse.dropBelow, !autoMu && o.sparse.prune, progress, threads);
+                            autoMu && !o.sparse.prune ? 0.0 : o.sparse.dropBelow, o.sparse.prune, progress, threads,
+                            sparse && autoMu ? &masses : nullptr);
   const TileData d = toTileData(ltm, r);
   if (autoMu) {
-    // Row masses of the uncapped fit, before pruning: the transmittance estimates ranked.
     TileData m;
     m.kind = TileKind::Masses;
     m.region = r;
     m.C = C;
     m.S = S;
     m.nu = 1;
-    m.mass.resize(std::size_t(r.area()) * CS);
-    for (std::size_t row = 0; row < m.mass.size(); ++row) {
-      double sum = 0;
-      for (auto e = d.rowStart[row]; e < d.rowStart[row + 1]; ++e) sum += d.terms[e].weight;
-      m.mass[row] = sum;
-    }
+    m.mass.assign(std::size_t(r.area()) * CS, 0.0);
+    if (!masses.empty()) m.mass = masses;  // a dark tile solves nothing: all zero
     writeTile("mass", t, m);
   }
   writeTile(autoMu ? "p1" : "tile", t, d);
@@ -425,10 +428,14 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
       if (!runs.empty() && runs.back().y == y && runs.back().x + runs.back().width == x) ++runs.back().width;
       else runs.push_back({x, y, 1});
     }
-  const bool needData = !runs.empty() || o.sparse.prune;
+  const bool needData = !runs.empty();
   const TileGeometry tg = tileGeometry(g, r, margin);
   const ImageStack Y = needData ? readRegion(obs, r, threads) : ImageStack();
   const ImageStack L = needData ? readRegion(light, tg.light, threads) : ImageStack();
+  // The runs' few pixels judge the light as the tile's first pass did (their crop is small).
+  const int resolved = !runs.empty() && o.sparse.prune && !isDark(L)
+                           ? resolvedDirections(LightSeries(L.view(), kWho), tg.geometry.withWindow(outGeometry.window()))
+                           : -1;
   if (!runs.empty()) {
     const MemoryStackSource ys(Y.view()), ls(L.view());
     std::vector<Ltm> solved(runs.size());
@@ -447,12 +454,13 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
           mu.data()[std::size_t(x) * C + c] = float(mass > bounds[c] ? bounds[c] : kInf);
         }
       solved[std::size_t(i)] =
-          solveTile(rg, ry, rl, MuRule::PerPixel, &mu, o.sparse.dropBelow, false, Progress(), 1);
+          solveTile(rg, ry, rl, MuRule::PerPixel, &mu, o.sparse.dropBelow, o.sparse.prune, Progress(), 1, nullptr, resolved);
       tracker.advance(1);
     });
     tracker.throwIfCancelled(kWho);
-    // Rows that were outliers take the capped solve; every other row its pruned first fit.
-    pruneNegligible(d);
+    // Rows that were outliers take the capped solve; every other row its first fit (pruned, or
+    // raw with its negligible weights dropped).
+    if (!o.sparse.prune) pruneNegligible(d);
     std::vector<std::vector<CodeTerm>> replaced(std::size_t(r.area()) * CS);
     std::vector<char> isReplaced(replaced.size(), 0);
     MetadataMerger merged;
@@ -500,31 +508,12 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
     d.rowStart = std::move(rs);
     d.terms = std::move(terms);
     d.metadata = merged.result();
-  } else {
+  } else if (!o.sparse.prune) {
     pruneNegligible(d);
   }
   std::int64_t capped = 0;
   for (std::size_t row = 0; row < m.mass.size(); ++row) capped += m.mass[row] > bounds[row % CS];
   d.metadata["rows_capped"] = capped;
-  if (o.sparse.prune && !isDark(L)) {
-    // Compact codes as recoverSparse makes them: per row, on the row's own data, within the
-    // caps the solves honoured (only the outlier rows were capped).
-    Ltm tl = Ltm::fromCodes(tg.geometry.withWindow(outGeometry.window()), C, atoms, d.rowStart, d.terms,
-                            S > 1 ? Coupling::Coupled : Coupling::PerChannel);
-    tl.metadata() = d.metadata;
-    CodePruningOptions po = o.sparse.pruning;
-    po.threads = threads;
-    po.progress = Progress();
-    po.saturation = o.sparse.saturation;
-    po.rowCaps.assign(m.mass.size(), kInf);
-    for (std::size_t row = 0; row < m.mass.size(); ++row)
-      if (m.mass[row] > bounds[row % CS]) po.rowCaps[row] = bounds[row % CS];
-    pruneCodes(tl, Y.view(), L.view(), po);
-    tl.metadata()["prune"] = std::int64_t(1);
-    d.rowStart = tl.rowStarts();
-    d.terms = tl.terms();
-    d.metadata = tl.metadata();
-  }
   writeTile("tile", t, d);
 }
 

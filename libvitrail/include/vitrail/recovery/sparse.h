@@ -107,9 +107,12 @@ struct SparseRecoveryOptions {
 /// Recovers a coded LTM from observations `Y` `(P, H_c, W_c, C)` and illuminations `L`
 /// `(P, H_l, W_l, C_l)` (C_l = C or 1) in the dictionary `dict`. `geometry.window()` must be
 /// the dictionary's window; the result's window is w_d + 2δ.
+/// `solvedMasses`, when given, receives per row (pixel, channel, slot; `Ltm::rowIndex` order) the
+/// l1 mass of the row's final solve before pruning — what mu = 'auto' ranks (a tiled job's first
+/// pass ranks them across tiles).
 /// \throw InvalidArgument naming the mismatch; Cancelled if the progress callback said stop.
 Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
-                  const SparseRecoveryOptions& options = {});
+                  const SparseRecoveryOptions& options = {}, std::vector<double>* solvedMasses = nullptr);
 
 /// The dictionary's atoms as a coded LTM refers to them.
 std::shared_ptr<const AtomSet> atomSetOf(const Dictionary& dict);
