@@ -109,6 +109,17 @@ double RowPruner::fit(const std::vector<int>& set, Eigen::VectorXd& w) {
   return residual(set, w);
 }
 
+// Whether every slot's weights sum to less than its cap: a capped fit whose caps do not bind is
+// the unconstrained one (the l1-ball solve lands within rounding of its cap when one binds).
+bool RowPruner::capsSlack(const std::vector<int>& set, const Eigen::VectorXd& w) const {
+  const RowProblem& p = *p_;
+  sums_.assign(p.cap.size(), 0.0);
+  for (std::size_t a = 0; a < set.size(); ++a) sums_[std::size_t(p.slot[set[a]])] += w[std::int64_t(a)];
+  for (std::size_t s = 0; s < p.cap.size(); ++s)
+    if (!(sums_[s] < p.cap[s] * (1 - 1e-9))) return false;
+  return true;
+}
+
 double RowPruner::residual(const std::vector<int>& set, const Eigen::VectorXd& w) const {
   const RowProblem& p = *p_;
   double r = p.yy;
@@ -169,6 +180,9 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
   for (int e = 0; e < n; ++e) set_[e] = e;
   double rss = fit(set_, w_);
   dropZeros(set_, w_);
+  // Whether w_ is the unconstrained least-squares solution on its support (every weight
+  // positive, no cap binding): then a removal's refit is a rank-one downdate.
+  bool leastSquares = !p.capped || capsSlack(set_, w_);
   const double rss0 = rss;
   const double sigma2 = rss0 / double(std::max(1, p.frames - int(set_.size())));
   // Removal cost of term j in an unconstrained refit: α_j² / (Q_FF⁻¹)_jj, and the refit
@@ -208,13 +222,13 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
     }
     trial_ = set_;
     trial_.erase(trial_.begin() + j);
-    bool unconstrained = !p.capped && inv_(j, j) > 0;
+    bool unconstrained = leastSquares && inv_(j, j) > 0;
     if (unconstrained) {
       wTry_.resize(m - 1);
       const double step = w_[j] / inv_(j, j);
       for (int a = 0, b = 0; a < m; ++a)
         if (a != j) wTry_[b++] = w_[a] - inv_(a, j) * step;
-      unconstrained = (wTry_.array() > 0).all();
+      unconstrained = (wTry_.array() > 0).all() && (!p.capped || capsSlack(trial_, wTry_));
     }
     const double rssTry = unconstrained ? residual(trial_, wTry_) : fit(trial_, wTry_);
     if (!forced && (rssTry - rss > opt.significance * sigma2 || rssTry - rss0 > opt.maxRssIncrease * rss0 ||
@@ -228,6 +242,7 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
     } else {
       dropZeros(set_, w_);
       if (set_.size() > 1) inverseOf(set_, inv_);
+      leastSquares = !p.capped || capsSlack(set_, w_);
     }
   }
   if (rss0 > 0) out.rssIncrease = (rss - rss0) / rss0, out.hasRss = true;

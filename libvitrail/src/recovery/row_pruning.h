@@ -51,6 +51,7 @@ class RowPruner {
  private:
   double fit(const std::vector<int>& set, Eigen::VectorXd& w);
   double residual(const std::vector<int>& set, const Eigen::VectorXd& w) const;
+  bool capsSlack(const std::vector<int>& set, const Eigen::VectorXd& w) const;
   void inverseOf(const std::vector<int>& set, Eigen::MatrixXd& inv) const;
   bool roundingInvisible(const std::vector<std::pair<int, double>>& kept, int bits, double sigma2, int S) const;
 
@@ -61,6 +62,7 @@ class RowPruner {
   Eigen::VectorXd qsub_, qpad_, x_, xpad_, muv_, w_, wTry_;
   std::vector<int> set_, trial_;
   std::vector<double> mass0_, massSe_;
+  mutable std::vector<double> sums_;
   std::vector<std::pair<int, double>> kept_;
 };
 
