@@ -146,6 +146,18 @@ def test_pruning_in_the_solves_keeps_a_fixed_cap(case):
     assert pruned.metadata["mean_terms"] < 0.75 * vitrail.recover_sparse(Y, L, g, D, mu=0.5, prune=False).metadata["mean_terms"]
 
 
+def test_caps_that_do_not_bind_prune_as_no_caps(case):
+    """A cap above every row's mass changes no solve, and pruning refits such rows by the same
+    downdates as uncapped ones: the same codes as mu unbounded (to a rounding step in rare rows)."""
+    g, target, D, L, Y, full = case
+    free = vitrail.recover_sparse(Y, L, g, D, mu="unbounded")
+    slack = vitrail.recover_sparse(Y, L, g, D, mu=50.0)
+    a, b = free.decode().band(), slack.decode().band()
+    gap = np.abs(a - b).reshape(*a.shape[:3], -1).max(axis=3) / np.abs(a).max()
+    assert (gap > 1e-3).mean() <= 0.005, (gap > 1e-3).mean()
+    assert slack.metadata["mean_terms"] == pytest.approx(free.metadata["mean_terms"], rel=0.01)
+
+
 def test_fewer_terms_no_relit_psnr_loss_and_a_smaller_file(case, tmp_path):
     g, target, D, L, Y, full = case
     compact = vitrail.recover_sparse(Y, L, g, D)  # the default: pruned
