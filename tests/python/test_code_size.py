@@ -109,13 +109,18 @@ def test_keep_mass_restores_each_rows_full_fit_mass(case):
     assert checked >= 8
 
 
-@pytest.mark.parametrize("opts", [dict(), dict(coupled=True), dict(shift=1, shift_mode="joint")])
+@pytest.mark.parametrize("opts", [dict(), dict(coupled=True), dict(shift=1, shift_mode="joint"),
+                                  dict(shift=1, frames=20)])
 def test_pruning_in_the_solves_equals_prune_codes_on_the_data(case, opts):
     """recover_sparse prunes each row from the quadratic its solve left in the solver (Q = A_F G
     A_F^T from the column cache), prune_codes from the observations (B B^T): the same problem to
     rounding, so the same terms and rounded weights and the same figures. A missing observation
     exercises the masked Gram; mu unbounded, as prune_codes takes no caps."""
     g, target, D, L, Y, full = case
+    opts = dict(opts)
+    if "frames" in opts:  # fewer frames than support cells: auto solves the centre window alone,
+        n = opts.pop("frames")  # inside the enlarged output window
+        L, Y = L[:n], Y[:n]
     if opts.get("coupled"):
         L = np.repeat(L, 3, axis=3) * np.array([1.0, 0.8, 0.6], np.float32)
         band = target.ltm.band()[:, :, :, None] * np.array([0.3, 0.5, 0.2], np.float32)[None, None, None, :, None, None]
@@ -125,15 +130,21 @@ def test_pruning_in_the_solves_equals_prune_codes_on_the_data(case, opts):
     pruned = vitrail._vitrail.recover_sparse(Y, L, g, D, mu="unbounded", **opts)
     unpruned = vitrail._vitrail.recover_sparse(Y, L, g, D, mu="unbounded", prune=False, **opts)
     ref = vitrail.prune_codes(unpruned, Y, L)
+    if opts.get("shift") and "shift_mode" not in opts:
+        assert pruned.metadata["shift_mode"] == "centre" and pruned.geometry.window == 11
     assert pruned.metadata["prune"] == 1 and pruned.metadata["pruned_elimination"] == 1
-    assert pruned.metadata["mean_terms"] < 0.75 * unpruned.metadata["mean_terms"]
+    assert pruned.metadata["mean_terms"] < (0.75 if L.shape[0] > 20 else 0.95) * unpruned.metadata["mean_terms"]
     a, b = pruned.codes(), ref.codes()
     for key in ("row_start", "atom", "dx", "dy", "weight"):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     for key in ("pruned_terms_before", "pruned_resolved_directions", "mean_terms"):
         assert pruned.metadata[key] == ref.metadata[key], key
-    for key in ("mean_weight_bits", "pruned_mean_rss_increase"):
-        assert pruned.metadata[key] == pytest.approx(ref.metadata[key], rel=1e-6, abs=1e-12), key
+    assert pruned.metadata["mean_weight_bits"] == pytest.approx(ref.metadata["mean_weight_bits"], rel=1e-6)
+    # The RSS increase is relative to the full fit's RSS, which 20 frames nearly interpolate:
+    # there the two Gram forms' rounding shows in it.
+    rel = 1e-6 if L.shape[0] > 20 else 0.05
+    assert pruned.metadata["pruned_mean_rss_increase"] == pytest.approx(ref.metadata["pruned_mean_rss_increase"],
+                                                                       rel=rel, abs=1e-12)
 
 
 def test_pruning_in_the_solves_keeps_a_fixed_cap(case):

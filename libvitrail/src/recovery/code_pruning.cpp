@@ -149,6 +149,8 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
         const ObservationGaps gaps = gatherObservation(Y, px, int(py), c, saturation, ws.y, ws.finite);
         if (gaps.nonFinite > 0) ++missing;
         f.frames = P - gaps.nonFinite - gaps.saturated;
+        f.weights.resize(n);
+        for (int e = 0; e < n; ++e) f.weights[e] = ws.terms[e]->weight;
         ws.Bt.setZero(P, n);
         f.h.assign(n, 0.0);
         for (int e = 0; e < n; ++e) {

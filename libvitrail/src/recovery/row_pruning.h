@@ -25,6 +25,7 @@ namespace vitrail::detail {
 struct RowProblem {
   Eigen::MatrixXd Q;         ///< n × n, B Bᵀ (B: the terms' design rows over the usable frames)
   Eigen::VectorXd q;         ///< B y
+  Eigen::VectorXd weights;   ///< the row's own weights (what its solves gave)
   double yy = 0;             ///< yᵀy
   int frames = 0;            ///< usable frames (the noise estimate's degrees of freedom)
   std::vector<int> slot;     ///< slot of each term

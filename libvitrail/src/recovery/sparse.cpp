@@ -335,11 +335,17 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       solver.gramBlock(w.solverVars.data(), n, rp.Q);
     }
     // q = B y and the on-plane masses, from the design rows (ν each).
+    // Design cell (ci, cj) is output cell (ci + off, cj + off): the centre window alone (auto's
+    // choice when the data resolve few directions) sits inside the enlarged output window.
     const Anchor a = outGeometry.anchor(px, py);
+    const int off = (outGeometry.window() - wsw) / 2;
     w.inside.resize(std::size_t(nus));
     for (int ci = 0; ci < wsw; ++ci)
-      for (int cj = 0; cj < wsw; ++cj) w.inside[std::size_t(ci) * wsw + cj] = outGeometry.cellInside(a, ci, cj);
+      for (int cj = 0; cj < wsw; ++cj)
+        w.inside[std::size_t(ci) * wsw + cj] = outGeometry.cellInside(a, ci + off, cj + off);
     rp.q.resize(n);
+    rp.weights.resize(n);
+    for (int e = 0; e < n; ++e) rp.weights[e] = w.raw[std::size_t(e)].weight;
     rp.h.assign(std::size_t(n), 0.0);
     for (int e = 0; e < n; ++e) {
       const auto [s, j] = w.rawVars[e];
