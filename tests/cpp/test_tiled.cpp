@@ -239,6 +239,55 @@ TEST(RecoverTiled, RefusesAnotherJobsScratchUnlessToldToStartOver) {
   EXPECT_TRUE(fs::exists(o.output));
 }
 
+TEST(RecoverSparse, SolveOnlySolvesTheRowsItNamesAsAFullRunDoes) {
+  // What a tiled job's second pass relies on: the named rows equal a run over every row (warm
+  // starts aside: unique minimisers, K = 4 < P), the others stay empty, bad masks are refused.
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(0.05f, 1.f);
+  std::vector<float> atoms(4 * 9);
+  for (float& a : atoms) a = u(rng) * u(rng);
+  const Dictionary dict = Dictionary::fromAtoms(3, atoms);
+  const BandGeometry g({12, 10}, {6, 5}, 3);
+  Ltm truth = Ltm::zeros(g, 2);
+  for (int y = 0; y < 10; ++y)
+    for (int x = 0; x < 12; ++x)
+      for (int c = 0; c < 2; ++c) {
+        float* w = truth.weights(x, y, c);
+        for (int m = 0; m < 9; ++m) w[m] = u(rng) * dict.atom((x + y + c) % 4)[m];
+      }
+  clearStructuralZeros(truth);
+  const ImageStack L = makePatterns(PatternKind::Uniform, 20, g.light(), 1, 2);
+  const ImageStack Y = observe(truth, L.view(), NoiseModel{}, 1);
+  SparseRecoveryOptions so;
+  so.muRule = MuRule::PerPixel;
+  so.muMap = Image(10, 12, 2);
+  std::fill(so.muMap.data(), so.muMap.data() + 10 * 12 * 2, 0.6f);
+  const Ltm all = recoverSparse(Y.view(), L.view(), g, dict, so);
+  so.solveOnly.assign(std::size_t(10 * 12 * 2), 0);
+  for (std::size_t row = 0; row < so.solveOnly.size(); row += 7) so.solveOnly[row] = 1;
+  const Ltm some = recoverSparse(Y.view(), L.view(), g, dict, so);
+  std::int64_t solved = 0;
+  for (std::size_t row = 0; row < so.solveOnly.size(); ++row) {
+    const auto n = some.termsEnd(row) - some.termsBegin(row);
+    if (!so.solveOnly[row]) {
+      EXPECT_EQ(n, 0) << "row " << row;
+      continue;
+    }
+    ++solved;
+    ASSERT_EQ(n, all.termsEnd(row) - all.termsBegin(row)) << "row " << row;
+    for (std::ptrdiff_t e = 0; e < n; ++e) {
+      EXPECT_EQ(some.termsBegin(row)[e].atom, all.termsBegin(row)[e].atom);
+      EXPECT_NEAR(some.termsBegin(row)[e].weight, all.termsBegin(row)[e].weight, 1e-3f);
+    }
+  }
+  EXPECT_EQ(std::get<std::int64_t>(some.metadata().at("solves")), solved);
+  so.solveOnly.resize(5);
+  EXPECT_THROW(recoverSparse(Y.view(), L.view(), g, dict, so), InvalidArgument);
+  so.solveOnly.assign(std::size_t(10 * 12 * 2), 1);
+  so.muRule = MuRule::Auto;
+  EXPECT_THROW(recoverSparse(Y.view(), L.view(), g, dict, so), InvalidArgument);
+}
+
 TEST(RecoverTiled, SparseAutoMuEqualsWholeImage) {
   // K = 4 atoms of 3x3, P = 24 > K R (joint shifts δ = 1: R = 9 would not be; δ = 0 here and
   // δ = 1 averaged): the minimisers are unique, so tiled and whole-image codes agree to the

@@ -73,7 +73,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   // and light the acquisition did not show sees it missing. Measured, 64² slab under 105
   // sunrise frames (~20 directions resolved): eliminating cost 2 dB of checkerboard-relit
   // PSNR (31.7 → 29.8) at any significance. Such data keep every term (refit and rounding only).
-  const int resolved = opt.resolvedDirections >= 0 ? opt.resolvedDirections : resolvedDirections(light, g);
+  const int resolved = resolvedDirections(light, g);
   const bool eliminate = opt.minResolvedFraction <= 0 ||
                          resolved >= opt.minResolvedFraction * std::min(light.frames(), nu);
 

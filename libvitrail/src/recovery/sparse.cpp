@@ -129,6 +129,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       require(v >= 0 && !std::isnan(v), "recover_sparse: the mu map holds a negative or NaN value (", v, ")");
   }
   require(opt.muScale > 0 && std::isfinite(opt.muScale), "recover_sparse: mu_scale must be positive, got ", opt.muScale);
+  const std::size_t totalRows = std::size_t(g.cameraPixels()) * C * (opt.coupled ? C : 1);
+  require(opt.solveOnly.empty() || opt.solveOnly.size() == totalRows, "recover_sparse: solve_only has ",
+          opt.solveOnly.size(), " entries but the recovery has ", totalRows, " rows");
+  require(opt.solveOnly.empty() || opt.muRule != MuRule::Auto,
+          "recover_sparse: solve_only cannot be combined with mu='auto' (its second pass chooses the rows)");
 
   const LightSeries light(L, "recover_sparse");
   const WindowGroups groups(g);
@@ -186,9 +191,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const int stages = passes + (prunePass ? 1 : 0);
   CodePruningOptions pruning = opt.pruning;
   pruning.saturation = saturation;
-  const int pruneResolved = !pruneInLoop                      ? 0
-                            : pruning.resolvedDirections >= 0 ? pruning.resolvedDirections
-                                                              : resolvedDirections(light, outGeometry);
+  const int pruneResolved = pruneInLoop ? resolvedDirections(light, outGeometry) : 0;
   const bool pruneEliminate = pruning.minResolvedFraction <= 0 ||
                               pruneResolved >= pruning.minResolvedFraction * std::min(P, outGeometry.nu());
   // Per (pixel, channel), from the row's final solve: terms before pruning, the refit's RSS
@@ -369,6 +372,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   };
 
   auto runPass = [&](bool capped) {
+    // The rows this pass solves: auto's second pass the outliers, a caller's `solveOnly` its
+    // rows; null: every row.
+    const std::vector<char>* only = capped && !resolve.empty() ? &resolve
+                                    : !opt.solveOnly.empty()   ? &opt.solveOnly
+                                                               : nullptr;
     parallelFor(0, groups.rowCount(), nthreads, [&](std::int64_t row, int t) {
       if (progress.cancelled()) return;
       Workspace& w = work[t];
@@ -380,12 +388,12 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       double localKkt = 0;
       std::int64_t done = 0;
       for (const WindowGroup& grp : groups.row(row)) {
-        if (capped && !resolve.empty()) {
-          // Auto's second pass: a window none of whose rows changes costs nothing (not even its Gram).
+        if (only) {
+          // A window none of whose rows is solved costs nothing (not even its Gram).
           bool any = false;
           for (int k = 0; k < grp.count && !any; ++k)
             for (std::size_t i = 0; i < std::size_t(C) * S && !any; ++i)
-              any = resolve[std::size_t(groups.pixel(grp, k)) * C * S + i];
+              any = (*only)[std::size_t(groups.pixel(grp, k)) * C * S + i];
           if (!any) {
             done += grp.count;
             continue;
@@ -408,10 +416,10 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               const std::int64_t pix = groups.pixel(grp, k);
               const int px = int(pix % Wc), py = int(pix / Wc);
               const std::size_t base = (std::size_t(pix) * C + c) * S;
-              if (capped && !resolve.empty()) {
+              if (only) {
                 // Auto's second pass: only rows whose first-fit mass was capped change.
                 bool any = false;
-                for (int s = 0; s < S; ++s) any |= bool(resolve[base + s]);
+                for (int s = 0; s < S; ++s) any |= bool((*only)[base + s]);
                 if (!any) continue;
               }
               const ObservationGaps gaps = gatherObservation(Y, px, py, c, saturation, w.y, w.usable);

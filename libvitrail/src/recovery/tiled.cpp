@@ -21,7 +21,6 @@
 #include "tiled/radix_select.h"
 #include "tiled/scratch.h"
 #include "vitrail/model/atomic_file.h"
-#include "vitrail/recovery/windows.h"
 
 namespace vitrail {
 
@@ -203,7 +202,7 @@ struct TiledJob::Impl {
 
   Ltm solveTile(const TileGeometry& tg, const ImageStack& Y, const ImageStack& L, MuRule rule, const Image* muMap,
                 double dropBelow, bool prune, const Progress& cb, int innerThreads,
-                std::vector<double>* masses = nullptr, int resolved = -1) const;
+                std::vector<double>* masses = nullptr) const;
   Image cropMu(const Region& r) const;
   TileData toTileData(const Ltm& ltm, const Region& r) const;
   void pruneNegligible(TileData& d) const;
@@ -305,7 +304,7 @@ void TiledJob::Impl::openScratch() {
 // whole-image run solves as all-zero rows (the recoveries refuse an all-zero stack outright).
 Ltm TiledJob::Impl::solveTile(const TileGeometry& tg, const ImageStack& Y, const ImageStack& L, MuRule rule,
                               const Image* muMap, double dropBelow, bool prune, const Progress& cb,
-                              int innerThreads, std::vector<double>* masses, int resolved) const {
+                              int innerThreads, std::vector<double>* masses) const {
   if (isDark(L)) {
     const BandGeometry tgo = tg.geometry.withWindow(outGeometry.window());
     const Coupling cp = S > 1 ? Coupling::Coupled : Coupling::PerChannel;
@@ -328,7 +327,6 @@ Ltm TiledJob::Impl::solveTile(const TileGeometry& tg, const ImageStack& Y, const
   so.muRule = rule;
   so.dropBelow = dropBelow;
   so.prune = prune;
-  so.pruning.resolvedDirections = resolved;
   if (rule == MuRule::PerPixel) so.muMap = *muMap;
   return recoverSparse(Y.view(), L.view(), tg.geometry, *o.dictionary, so, masses);
 }
@@ -415,61 +413,46 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
   const Region r = grid.region(t);
   TileData d = loadTile("p1", t, TileKind::Codes, nuOut);
   const TileData m = loadTile("mass", t, TileKind::Masses, 1);
-  // Runs of consecutive outlier pixels along each tile row, solved again on their own.
-  struct Run {
-    int x, y, width;
-  };
-  std::vector<Run> runs;
-  for (int y = 0; y < r.height; ++y)
-    for (int x = 0; x < r.width; ++x) {
-      bool outlier = false;
-      for (int k = 0; k < CS; ++k) outlier |= m.mass[(std::size_t(y) * r.width + x) * CS + k] > bounds[k];
-      if (!outlier) continue;
-      if (!runs.empty() && runs.back().y == y && runs.back().x + runs.back().width == x) ++runs.back().width;
-      else runs.push_back({x, y, 1});
-    }
-  const bool needData = !runs.empty();
-  const TileGeometry tg = tileGeometry(g, r, margin);
-  const ImageStack Y = needData ? readRegion(obs, r, threads) : ImageStack();
-  const ImageStack L = needData ? readRegion(light, tg.light, threads) : ImageStack();
-  // The runs' few pixels judge the light as the tile's first pass did (their crop is small).
-  const int resolved = !runs.empty() && o.sparse.prune && !isDark(L)
-                           ? resolvedDirections(LightSeries(L.view(), kWho), tg.geometry.withWindow(outGeometry.window()))
-                           : -1;
-  if (!runs.empty()) {
-    const MemoryStackSource ys(Y.view()), ls(L.view());
-    std::vector<Ltm> solved(runs.size());
-    ProgressTracker tracker(std::int64_t(runs.size()), progress);
-    parallelFor(0, std::int64_t(runs.size()), threads, [&](std::int64_t i, int) {
-      if (tracker.cancelled()) return;
-      const Run& run = runs[std::size_t(i)];
-      const Region local{run.x, run.y, run.width, 1};
-      // Nested: the run's geometry inside the tile's crop keeps the full geometry's anchors.
-      const TileGeometry rg = tileGeometry(tg.geometry, local, margin);
-      const ImageStack ry = readRegion(ys, local, 1), rl = readRegion(ls, rg.light, 1);
-      Image mu(1, run.width, C);
-      for (int x = 0; x < run.width; ++x)
-        for (int c = 0; c < C; ++c) {
-          const double mass = m.mass[(std::size_t(run.y) * r.width + run.x + x) * CS + c];
-          mu.data()[std::size_t(x) * C + c] = float(mass > bounds[c] ? bounds[c] : kInf);
-        }
-      solved[std::size_t(i)] =
-          solveTile(rg, ry, rl, MuRule::PerPixel, &mu, o.sparse.dropBelow, o.sparse.prune, Progress(), 1, nullptr, resolved);
-      tracker.advance(1);
-    });
-    tracker.throwIfCancelled(kWho);
+  // The outlier rows, solved again with their cap in one recovery over the tile that solves only
+  // the outlier pixels (SparseRecoveryOptions::solveOnly): its windows, Grams and warm starts as
+  // in the first pass, and one set-up of the solvers per tile instead of one per run of pixels.
+  const std::size_t rowsPerTile = std::size_t(r.area()) * CS;
+  std::vector<char> only(rowsPerTile, 0);
+  Image mu(r.height, r.width, C);
+  std::fill(mu.data(), mu.data() + std::size_t(r.area()) * C, float(kInf));
+  bool anyOutlier = false;
+  for (std::size_t pix = 0; pix < std::size_t(r.area()); ++pix) {
+    bool outlier = false;
+    for (int k = 0; k < CS; ++k) outlier |= m.mass[pix * CS + k] > bounds[k];
+    if (!outlier) continue;
+    anyOutlier = true;
+    for (int k = 0; k < CS; ++k) only[pix * CS + k] = 1;
+    // The cap of channel c: the bound of its outlier slot (per-channel codes: the row's own).
+    for (int k = 0; k < CS; ++k)
+      if (m.mass[pix * CS + k] > bounds[k]) {
+        float& v = mu.data()[pix * C + k / S];
+        v = std::min(v, float(bounds[k]));
+      }
+  }
+  if (anyOutlier) {
+    const TileGeometry tg = tileGeometry(g, r, margin);
+    const ImageStack Y = readRegion(obs, r, threads);
+    const ImageStack L = readRegion(light, tg.light, threads);
+    SparseRecoveryOptions so = o.sparse;
+    so.threads = threads;
+    so.progress = progress;
+    so.muRule = MuRule::PerPixel;
+    so.muMap = mu;
+    so.solveOnly = only;
+    const Ltm solved = isDark(L) ? Ltm() : recoverSparse(Y.view(), L.view(), tg.geometry, *o.dictionary, so);
     // Rows that were outliers take the capped solve; every other row its first fit (pruned, or
     // raw with its negligible weights dropped).
     if (!o.sparse.prune) pruneNegligible(d);
-    std::vector<std::vector<CodeTerm>> replaced(std::size_t(r.area()) * CS);
-    std::vector<char> isReplaced(replaced.size(), 0);
     MetadataMerger merged;
     merged.add(d.metadata);
-    for (std::size_t i = 0; i < runs.size(); ++i) {
-      const Run& run = runs[i];
-      const Ltm& s = solved[i];
-      Metadata sm = s.metadata();
-      // The runs' failed solves join the tile's count; their other lines (missing frames)
+    if (!isDark(L)) {
+      const Metadata sm = solved.metadata();
+      // The capped solves' failures join the tile's count; their other lines (missing frames)
       // were counted by the first pass already, as a whole-image run counts them once.
       if (auto it = sm.find("warning"); it != sm.end())
         if (const auto* text = std::get_if<std::string>(&it->second)) {
@@ -481,28 +464,21 @@ void TiledJob::Impl::computeCapped(int t, const Progress& progress) {
         auto it = sm.find(key);
         if (it != sm.end()) {
           auto jt = merged.md.find(key);
-          if (jt != merged.md.end())
-            std::get<std::int64_t>(jt->second) += std::get<std::int64_t>(it->second);
+          if (jt != merged.md.end()) std::get<std::int64_t>(jt->second) += std::get<std::int64_t>(it->second);
         }
       }
       if (auto it = sm.find("max_kkt_violation"); it != sm.end())
         if (auto jt = merged.md.find("max_kkt_violation"); jt != merged.md.end())
           std::get<double>(jt->second) = std::max(std::get<double>(jt->second), std::get<double>(it->second));
-      for (int x = 0; x < run.width; ++x)
-        for (int c = 0; c < C; ++c) {
-          const std::size_t row = (std::size_t(run.y) * r.width + run.x + x) * CS + c;
-          if (!(m.mass[row] > bounds[c])) continue;
-          const std::size_t srow = s.rowIndex(x, 0, c);
-          replaced[row].assign(s.termsBegin(srow), s.termsEnd(srow));
-          isReplaced[row] = 1;
-        }
     }
     std::vector<std::uint64_t> rs{0};
     std::vector<CodeTerm> terms;
-    for (std::size_t row = 0; row < replaced.size(); ++row) {
-      if (isReplaced[row]) terms.insert(terms.end(), replaced[row].begin(), replaced[row].end());
-      else terms.insert(terms.end(), d.terms.begin() + std::ptrdiff_t(d.rowStart[row]),
-                        d.terms.begin() + std::ptrdiff_t(d.rowStart[row + 1]));
+    for (std::size_t row = 0; row < rowsPerTile; ++row) {
+      if (!isDark(L) && m.mass[row] > bounds[row % CS])
+        terms.insert(terms.end(), solved.termsBegin(row), solved.termsEnd(row));
+      else
+        terms.insert(terms.end(), d.terms.begin() + std::ptrdiff_t(d.rowStart[row]),
+                     d.terms.begin() + std::ptrdiff_t(d.rowStart[row + 1]));
       rs.push_back(terms.size());
     }
     d.rowStart = std::move(rs);

@@ -79,10 +79,6 @@ struct CodePruningOptions {
   /// patterns resolve all of them, natural skies about a quarter. Otherwise rows are only
   /// refit, rescaled and rounded (metadata `pruned_elimination` = 0). 0 = always eliminate.
   double minResolvedFraction = 0.5;
-  /// The illuminations' resolved directions when the caller knows them (a tiled job's capped
-  /// re-solves of a few pixels take their tile's, which their own small light crop could
-  /// misjudge); −1: computed from L (`resolvedDirections`).
-  int resolvedDirections = -1;
   /// Hard limit on terms per row and channel (all slots together); 0 = none.
   int maxTerms = 0;
   /// Mantissa bits kept per weight (round to nearest): kAutoWeightBits (the default) chooses

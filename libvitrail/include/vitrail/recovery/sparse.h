@@ -80,6 +80,10 @@ struct SparseRecoveryOptions {
   MuRule muRule = MuRule::Auto;
   double mu = 1.0;            ///< MuRule::Fixed
   Image muMap;                ///< MuRule::PerPixel, (H_c, W_c, C)
+  /// When not empty, per row (pixel, channel, slot; `Ltm::rowIndex` order) whether to solve it;
+  /// the others stay empty and cost nothing (a tiled job's second pass solves its outliers so).
+  /// Not with MuRule::Auto.
+  std::vector<char> solveOnly;
   double muScale = 1.0;       ///< MuRule::Auto: the outlier bound is muScale × the 99th percentile
   int shift = 0;              ///< δ of eq. (11), in light pixels
   ShiftMode shiftMode = ShiftMode::Auto;
