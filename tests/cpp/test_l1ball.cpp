@@ -668,6 +668,40 @@ TEST(L1BallFactored, GramBlockIsTheSupportsQ) {
   }
 }
 
+TEST(DenseKernels, ProductRowIsProductColumnsBitForBitAndTheScreenHoldsItsBound) {
+  // The working set's check: a float screen whose bound must hold for every row (else an atom
+  // with a negative reduced gradient could be skipped), then rows recomputed in double with the
+  // bits of the full product. 70 rows: two full panels and a padded one; data over 1e±6.
+  std::mt19937 rng(37);
+  std::normal_distribution<double> n01;
+  std::uniform_real_distribution<double> expo(-6, 6);
+  const int rows = 70, depth = 81;
+  MatrixXd A(rows, depth);
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < depth; ++j) A(i, j) = n01(rng) * std::pow(10.0, expo(rng) / 3);
+  dense::RowPanels panels;
+  panels.assign(A.data(), rows, depth, rows);
+  dense::RowPanelsF screen;
+  screen.assign(A.data(), rows, depth, rows);
+  for (int t = 0; t < 20; ++t) {
+    VectorXd b(depth);
+    for (int j = 0; j < depth; ++j) b[j] = n01(rng) * std::pow(10.0, expo(rng));
+    VectorXd full(rows);
+    dense::productColumns(panels, b.data(), depth, 1, full.data(), rows);
+    std::vector<float> f(rows);
+    dense::screenProducts(screen, b.data(), f.data());
+    const double bmax = b.cwiseAbs().maxCoeff();
+    for (int r = 0; r < rows; ++r) {
+      EXPECT_EQ(dense::productRow(panels, r, b.data()), full[r]) << "row " << r;
+      const double exact = A.row(r).dot(b);
+      EXPECT_LE(std::abs(double(f[r]) - exact),
+                screen.errorScale() * screen.rowL1[r] * bmax + dense::RowPanelsF::kAbsoluteError)
+          << "row " << r;
+    }
+  }
+  EXPECT_NEAR(screen.rowL1[3], A.row(3).cwiseAbs().sum(), 1e-12 * A.row(3).cwiseAbs().sum());
+}
+
 TEST(DenseKernels, ProductColumnsBitsDoNotDependOnTheBatch) {
   // A column formed alone, in a batch, or at another position of a batch: the same bits; and the
   // product itself agrees with Eigen's to rounding. 70 rows: two full panels and a padded one.

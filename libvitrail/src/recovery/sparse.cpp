@@ -225,9 +225,12 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   // codes use; below the set's capacity it would only add the checks.
   const bool useSet = opt.workingSet && Ks > kWorkingSetAtoms;
   std::vector<dense::RowPanels> designPanels(useSet ? R : 0);  // shared by the sets of every thread
-  for (std::size_t r = 0; r < designPanels.size(); ++r)
-    designPanels[r].assign(configs[r].design.data(), configs[r].design.rows(), configs[r].design.cols(),
-                           configs[r].design.rows());
+  std::vector<dense::RowPanelsF> designScreens(useSet ? R : 0);
+  for (std::size_t r = 0; r < designPanels.size(); ++r) {
+    const Eigen::MatrixXd& d = configs[r].design;
+    designPanels[r].assign(d.data(), d.rows(), d.cols(), d.rows());
+    designScreens[r].assign(d.data(), d.rows(), d.cols(), d.rows());
+  }
   std::vector<Workspace> work(nthreads);
   for (auto& w : work) {
     w.solvers.resize(R);
@@ -239,7 +242,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       w.sets.resize(std::size_t(C) * R);
       for (int c = 0; c < C; ++c)
         for (int r = 0; r < R; ++r)
-          w.sets[std::size_t(c) * R + r].init(configs[r].design, designPanels[r], S, opt.tolerance, kWorkingSetAtoms);
+          w.sets[std::size_t(c) * R + r].init(configs[r].design, designPanels[r], designScreens[r], S, opt.tolerance,
+                                              kWorkingSetAtoms);
     }
     w.bs.resize(std::int64_t(S) * nus);
     w.y.resize(P);
@@ -577,6 +581,14 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   md["solves"] = solves.load();
   md["solver_failures"] = failures.load();
   md["fallbacks"] = fallbacks.load();
+  if (useSet) {
+    // Column generation's work (working_set.h): restricted solves and atoms that joined a set.
+    std::int64_t restricted = 0, added = 0;
+    for (const Workspace& w : work)
+      for (const auto& set : w.sets) restricted += set.restrictedSolves(), added += set.atomsAdded();
+    md["working_set_solves"] = restricted;
+    md["working_set_atoms_added"] = added;
+  }
   md["max_kkt_violation"] = maxKkt;
   md["pixels_missing_frames"] = missing.load();
   md["distinct_frames"] = std::int64_t(distinct.size());

@@ -19,10 +19,11 @@ constexpr int kJoinPerCheck = 16;
 constexpr int kMaxRounds = 200;
 }  // namespace
 
-void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels& panels, int groups,
-                          double tolerance, int capacity) {
+void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels& panels,
+                          const dense::RowPanelsF& screen, int groups, double tolerance, int capacity) {
   design_ = &design;
   panels_ = &panels;
+  screen_ = &screen;
   K_ = int(design.rows());
   nu_ = int(design.cols());
   S_ = groups;
@@ -41,7 +42,7 @@ void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels&
   aW_.resize(std::int64_t(S_) * capacity_);
   u_.resize(std::int64_t(S_) * nu_);
   v_.resize(std::int64_t(S_) * nu_);
-  g_.resize(std::int64_t(S_) * K_);
+  gf_.resize(std::size_t(S_) * K_);
   row_.resize(nu_);
   violators_.reserve(K_);
   keep_.reserve(K_);
@@ -171,18 +172,34 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
     // stricter test, so a pass certifies the whole problem.
     const double scale = std::max(solver_.kktScale(), 1e-300);
     const double worstW = solver_.kktViolation() * scale;
-    // The whole dictionary's gradient, g = (I ⊗ D)(G u − b), in one product.
+    // The whole dictionary's gradient, g = (I ⊗ D)(G u − b). A float product screens it: an
+    // atom whose screened reduced gradient exceeds its error bound has r ≥ 0 exactly, so it is
+    // neither a violator nor part of the reported violation; every other atom is computed in
+    // double as before. The outcome is the double check's, bit for bit, at the cost of a
+    // product that stays in L2 (the double design streams from L3 at K = 1024).
     v_.noalias() = *gram_ * u_;
     v_ -= b;
-    dense::productColumns(*panels_, v_.data(), nu_, S_, g_.data(), K_);
+    double vmax[8] = {};
+    for (int s = 0; s < S_; ++s) {
+      dense::screenProducts(*screen_, v_.data() + std::int64_t(s) * nu_, gf_.data() + std::size_t(s) * K_);
+      vmax[s] = v_.segment(std::int64_t(s) * nu_, nu_).cwiseAbs().maxCoeff();
+    }
+    const double errorScale = screen_->errorScale();
     const double gtol = 0.5 * tol_ * scale;
     violators_.clear();
     double worstOut = 0;
     for (int k = 0; k < K_; ++k) {
       if (slotOf_[k] >= 0) continue;
+      bool certain = true;
+      for (int s = 0; s < S_ && certain; ++s)
+        if (mu[s] > 0)
+          certain = double(gf_[std::size_t(s) * K_ + k]) + theta[s] -
+                        (errorScale * screen_->rowL1[std::size_t(k)] * vmax[s] + dense::RowPanelsF::kAbsoluteError) >=
+                    0;
+      if (certain) continue;
       double r = std::numeric_limits<double>::infinity();
       for (int s = 0; s < S_; ++s)
-        if (mu[s] > 0) r = std::min(r, g_[std::int64_t(s) * K_ + k] + theta[s]);
+        if (mu[s] > 0) r = std::min(r, dense::productRow(*panels_, k, v_.data() + std::int64_t(s) * nu_) + theta[s]);
       if (r < 0) worstOut = std::max(worstOut, -r);
       if (r < -gtol) violators_.emplace_back(r, k);
     }

@@ -28,11 +28,11 @@ namespace vitrail::detail {
 
 class AtomWorkingSet {
  public:
-  /// design: K_s × ν_s (row j = design atom j) and the same in `RowPanels` form (for the checks;
-  /// shared by the sets of all threads), `groups` slots (eq. 12: 3); both must outlive the object.
-  /// `capacity`: atoms the set holds (the restricted solver's size).
-  void init(const Eigen::MatrixXd& design, const dense::RowPanels& panels, int groups, double tolerance,
-            int capacity);
+  /// design: K_s × ν_s (row j = design atom j), the same in `RowPanels` form (the checks) and
+  /// in `RowPanelsF` form (their float screen), all shared by the sets of every thread and
+  /// outliving the object; `groups` slots (eq. 12: 3). `capacity`: atoms the set holds.
+  void init(const Eigen::MatrixXd& design, const dense::RowPanels& panels, const dense::RowPanelsF& screen,
+            int groups, double tolerance, int capacity);
 
   /// Empties the set (a new row of windows: results must not depend on what was solved before).
   void clear();
@@ -65,7 +65,8 @@ class AtomWorkingSet {
   void sync();
 
   const Eigen::MatrixXd* design_ = nullptr;
-  const dense::RowPanels* panels_ = nullptr;  // the whole design, for the checks
+  const dense::RowPanels* panels_ = nullptr;   // the whole design, for the checks
+  const dense::RowPanelsF* screen_ = nullptr;  // and in float, for their screen
   int K_ = 0, nu_ = 0, S_ = 1, capacity_ = 0;
   double tol_ = 1e-8;
   std::vector<int> atoms_, slotOf_;  // W: solver row → design atom; design atom → row or −1
@@ -76,7 +77,8 @@ class AtomWorkingSet {
   bool windowed_ = false;    // the solver has the current window
   L1BallSolver solver_;      // over `capacity_` rows: W's atoms, then zero atoms (they never join)
   Eigen::MatrixXd sub_;      // capacity × ν_s, the solver's dictionary
-  Eigen::VectorXd qW_, aW_, u_, v_, g_, row_;
+  Eigen::VectorXd qW_, aW_, u_, v_, row_;
+  std::vector<float> gf_;  // the screen's reduced gradients, per slot
   std::vector<int> keep_, vars_;
   std::vector<std::pair<double, int>> violators_;
   double kkt_ = 0;

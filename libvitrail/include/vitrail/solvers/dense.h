@@ -133,6 +133,84 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
   }
 }
 
+/// Row r of `productColumns(A, b, ...)`'s result alone, with the same arithmetic (the same
+/// products summed in the same order): the same bits.
+inline double productRow(const RowPanels& A, std::ptrdiff_t r, const double* b) {
+  if (r >= A.live) return 0.0;
+  constexpr int R = RowPanels::kRows;
+  const std::ptrdiff_t p = r / R, lane = r % R;
+  const double* a = A.data.data() + p * R * A.depth + lane;
+  double acc = 0.0;
+  for (std::ptrdiff_t i = 0; i < A.depth; ++i) acc += b[i] * a[i * R];
+  return acc;
+}
+
+/// A float copy of a matrix for `screenProducts`, in the panels of `RowPanels` (32 rows each,
+/// padded), with each row's l1 norm for the error bound. Half the bytes of the double panels: a
+/// K = 1024, ν = 81 design (332 KB) stays in a core's L2 cache, where the double one (664 KB)
+/// streams from L3 at every product.
+struct RowPanelsF {
+  static constexpr int kRows = 32;
+  std::ptrdiff_t rows = 0, depth = 0;
+  std::vector<float> data;
+  std::vector<double> rowL1;  ///< Σ_i |A(r, i)| of the double matrix
+  void assign(const double* A, std::ptrdiff_t rows_, std::ptrdiff_t depth_, std::ptrdiff_t lda) {
+    rows = rows_;
+    depth = depth_;
+    const std::ptrdiff_t panels = (rows + kRows - 1) / kRows;
+    data.assign(std::size_t(panels * kRows * depth), 0.f);
+    rowL1.assign(std::size_t(rows), 0.0);
+    for (std::ptrdiff_t p = 0; p < panels; ++p)
+      for (std::ptrdiff_t i = 0; i < depth; ++i)
+        for (int r = 0; r < kRows && p * kRows + r < rows; ++r) {
+          const double a = A[i * lda + p * kRows + r];
+          data[std::size_t((p * depth + i) * kRows + r)] = float(a);
+          rowL1[std::size_t(p * kRows + r)] += std::abs(a);
+        }
+  }
+  /// |c_r − (A b)_r| ≤ errorScale · rowL1[r] · max_i |b_i| for c = `screenProducts`' float result
+  /// (A and b rounded to float, depth float products summed: (depth + 2) units of float rounding,
+  /// doubled for margin), plus `kAbsoluteError` for the subnormal range.
+  double errorScale() const { return 2.0 * double(depth + 2) * 0x1p-24; }
+  static constexpr double kAbsoluteError = 1e-30;
+};
+
+/// c = A b in float for a screen whose error `RowPanelsF::errorScale` bounds (b in double,
+/// rounded here). Rows past `rows` are not written.
+inline void screenProducts(const RowPanelsF& A, const double* b, float* c) {
+  typedef float V8 __attribute__((vector_size(32)));
+  auto load = [](const float* p) {
+    V8 v;
+    __builtin_memcpy(&v, p, sizeof v);
+    return v;
+  };
+  constexpr int R = RowPanelsF::kRows;
+  const std::ptrdiff_t depth = A.depth;
+  float bf[256];
+  std::vector<float> bigger;
+  float* bv = bf;
+  if (depth > 256) bigger.resize(std::size_t(depth)), bv = bigger.data();
+  for (std::ptrdiff_t i = 0; i < depth; ++i) bv[i] = float(b[i]);
+  for (std::ptrdiff_t r0 = 0; r0 < A.rows; r0 += R) {
+    const float* panel = A.data.data() + r0 * depth;
+    V8 c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    for (std::ptrdiff_t i = 0; i < depth; ++i) {
+      const float* a = panel + i * R;
+      const float x = bv[i];
+      const V8 bi = {x, x, x, x, x, x, x, x};
+      c0 += bi * load(a);
+      c1 += bi * load(a + 8);
+      c2 += bi * load(a + 16);
+      c3 += bi * load(a + 24);
+    }
+    float tmp[R];
+    __builtin_memcpy(tmp, &c0, 32), __builtin_memcpy(tmp + 8, &c1, 32), __builtin_memcpy(tmp + 16, &c2, 32);
+    __builtin_memcpy(tmp + 24, &c3, 32);
+    const int rowsHere = int(std::min<std::ptrdiff_t>(R, A.rows - r0));
+    for (int r = 0; r < rowsHere; ++r) c[r0 + r] = tmp[r];
+  }
+}
+
 }  // namespace vitrail::dense
 
 namespace vitrail::dense {
