@@ -28,7 +28,7 @@ BENCHMARKS = [
     ("bench_speed_accuracy.py", ("spams", "matplotlib"), "eq. (12) coupled / eq. (10) per channel",
      ("recovery", "relight", "context")),
     ("bench_code_size.py", (), "recover_sparse default (compact)", ("default", "rows")),
-    ("bench_recovery_choices.py", (), "range over the", ("shift_modes", "sky_condition_numbers", "context")),
+    ("bench_recovery_choices.py", (), "range over the", ("shift_modes", "shift_under_skies", "sky_condition_numbers", "context")),
     ("bench_tiled_memory.py", (), "tiled / in-memory", ("runs", "bound")),
     ("bench_scale.py", ("distributed",), "whole Rose window", ("runs", "rose_hours_this_box", "context")),
     ("bench_lod_node.py", ("bpy",), "pyramid", ("results",)),
