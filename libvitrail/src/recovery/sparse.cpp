@@ -421,7 +421,8 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
               const int px = int(pix % Wc), py = int(pix / Wc);
               const std::size_t base = (std::size_t(pix) * C + c) * S;
               if (only) {
-                // Auto's second pass: only rows whose first-fit mass was capped change.
+                // Only the rows this pass solves (auto's second pass: those whose first-fit mass
+                // was capped).
                 bool any = false;
                 for (int s = 0; s < S; ++s) any |= bool((*only)[base + s]);
                 if (!any) continue;
