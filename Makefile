@@ -34,6 +34,7 @@ figures: bootstrap
 	$(PY) bench/bench_nnls.py --json $(RESULTS)/nnls.json
 	$(PY) bench/bench_sparse.py --json $(RESULTS)/sparse.json
 	$(PY) bench/bench_sparse.py --scale --json $(RESULTS)/sparse_scale.json
+	$(PY) bench/bench_sparse.py --scale --illumination gaussian --samples 100 --json $(RESULTS)/sparse_scale_gaussian.json
 	$(PY) bench/bench_speed_accuracy.py --out $(FIGURES) --json $(RESULTS)/speed_accuracy.json
 	$(PY) bench/bench_relight.py --json $(RESULTS)/relight.json
 	$(PY) bench/bench_relight_sizes.py --json $(RESULTS)/relight_sizes.json

@@ -13,13 +13,15 @@ their ratios, the SNR of T over the rows SPAMS solved for both, and the objectiv
     .venv/bin/python bench/bench_sparse.py --atoms 256 --patterns 138
     .venv/bin/python bench/bench_sparse.py --atoms 1024 --patterns 138 --samples 100
     .venv/bin/python bench/bench_sparse.py --scale          # the Rose window's problem (below)
+    .venv/bin/python bench/bench_sparse.py --scale --illumination gaussian   # same, Gaussian patterns
     .venv/bin/python bench/bench_sparse.py --smoke          # a few seconds (CI)
 
 --scale is the cathedral-scale problem: K = 1024 atoms learnt on a second slab, P = 138
 natural-light frames, window 9, delta = 0, 4.37 camera pixels per light pixel per axis (the Rose
 window's ratio), 128^2 camera pixels. Ours is also timed with working_set=False (every solve over
 all K atoms, the solver before column generation): same certified optimum, the objectives and SNR
-printed side by side.
+printed side by side. With `--illumination gaussian` the same problem under P = 138 Gaussian
+patterns (the glass and dictionary stay the scale problem's).
 
 mu is the same map for both: 1.1 x the simulated transmittance (the benchmark compares
 solvers on identical problems; `mu="auto"` is the library's truth-free rule).
@@ -86,15 +88,19 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--samples", type=int, default=400, help="pixel-channels solved by SPAMS")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each timing (median reported)")
-    ap.add_argument("--illumination", choices=["gaussian", "natural"], default="gaussian",
-                    help="controlled Gaussian patterns, or natural-light frames (sim.natural_illumination)")
+    ap.add_argument("--illumination", choices=["gaussian", "natural"], default=None,
+                    help="controlled Gaussian patterns (the default), or natural-light frames "
+                         "(sim.natural_illumination; the default of --scale)")
     ap.add_argument("--scale", action="store_true", help="the cathedral-scale problem (see above)")
     _peers.add_common_arguments(ap)
     args = ap.parse_args(argv)
     if args.scale:
-        args.camera, args.atoms, args.patterns, args.illumination = 128, 1024, 138, "natural"
+        # The Rose window's problem; the light is its sky frames unless --illumination says.
+        args.camera, args.atoms, args.patterns = 128, 1024, 138
+        args.illumination = args.illumination or "natural"
         args.light = int(round(args.camera / 4.37))
         args.samples = min(args.samples, 200)
+    args.illumination = args.illumination or "gaussian"
     if args.smoke:
         args.camera, args.light, args.atoms, args.samples, args.repeats = 16, 8, 32, 40, 1
     T = _peers.threads(args.threads)
