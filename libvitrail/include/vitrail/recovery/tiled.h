@@ -27,10 +27,11 @@
 ///
 /// **μ for `MuRule::Auto`.** The whole-image rule caps rows whose uncapped mass exceeds
 /// `muScale` × the 99th percentile of their channel — a global statistic. Tiled, it is computed
-/// exactly as a whole-image run does: pass 1 solves every tile uncapped (kept in scratch with
-/// its row masses), the percentile per channel is selected exactly by a radix select that
-/// streams the masses from scratch (bounded memory), and pass 2 solves again only the outlier
-/// rows, capped at the bound, on one-row regions. Coupled (eq. 12) + Auto caps each light slot
+/// exactly as a whole-image run does: pass 1 solves every tile uncapped (kept in scratch, pruned
+/// as it is solved when pruning is on, with its row masses before pruning), the percentile per
+/// channel is selected exactly by a radix select that streams the masses from scratch (bounded
+/// memory), and pass 2 solves again only the outlier rows, capped at the bound, in one recovery
+/// over the tile that solves nothing else (`SparseRecoveryOptions::solveOnly`). Coupled (eq. 12) + Auto caps each light slot
 /// separately, which one μ per pixel and channel cannot express: refused; give a number, a map
 /// or `MuRule::Unbounded` there.
 ///
