@@ -14,7 +14,9 @@
 ///     \f$ b_t = \mathrm{shift}(D_{k_t})\, L^{s_t}_n \f$ (1 × P) over the LTM's window, so
 ///     \f$ Q = B B^\top \f$, \f$ q = B y \f$ and RSS(α) = yᵀy − 2qᵀα + αᵀQα, with y = Y[:, n, c];
 ///  2. the full support is refit (non-negative least squares, within the row's l1 caps when it
-///     has any), giving RSS₀ and the noise estimate \f$ \hat\sigma^2 = \mathrm{RSS}_0 / (P - s) \f$;
+///     has any), giving RSS₀ and the noise estimate \f$ \hat\sigma^2 = \mathrm{RSS}_0 / (P - s) \f$
+///     — when elimination runs (below); otherwise the row keeps its own weights and their RSS
+///     (a refit of an averaged eq. (11) row over-fits light that resolves few directions);
 ///  3. backward elimination: the term with the smallest removal cost \f$ \alpha_j^2 /
 ///     (Q_{FF}^{-1})_{jj} \f$ (the exact RSS increase of an unconstrained refit) is dropped and the
 ///     rest refit; this repeats while the RSS increase of each removal is at most
