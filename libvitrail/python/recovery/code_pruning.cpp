@@ -52,8 +52,8 @@ void bindRecoveryCodePruning(py::module_& m) {
 variance, total <= max_rss_increase x the full fit's RSS, each slot's mass within mass_tolerance
 standard errors of the full fit's), the kept terms refit by non-negative least squares and scaled back to
 the full fit's mass (keep_mass). Elimination runs only when the illuminations resolve at least
-min_resolved_fraction of min(P, nu) directions (natural skies resolve ~1/4: their rows are only refit
-and rounded; metadata pruned_elimination, pruned_resolved_directions). max_terms forces removals;
+min_resolved_fraction of min(P, nu) directions (natural skies resolve ~1/4: their rows keep their
+weights, only rounded; metadata pruned_elimination, pruned_resolved_directions). max_terms forces removals;
 weights rounded to weight_bits mantissa bits: 'auto' (per row the
 fewest, 3 to 10, whose rounding the data cannot see: RSS +<= 1 x noise variance, each mass moved
 <= 0.15 standard error; metadata mean_weight_bits) or a fixed int (23 = exact).

@@ -72,7 +72,7 @@ CodePruningReport pruneCodes(Ltm& ltm, ConstStackView Y, ConstStackView L, const
   // directions; a term the data cannot see is then cheap to remove only because it is unseen,
   // and light the acquisition did not show sees it missing. Measured, 64² slab under 105
   // sunrise frames (~20 directions resolved): eliminating cost 2 dB of checkerboard-relit
-  // PSNR (31.7 → 29.8) at any significance. Such data keep every term (refit and rounding only).
+  // PSNR (31.7 → 29.8) at any significance. Such data keep every term and its weight (rounding only).
   const int resolved = resolvedDirections(light, g);
   const bool eliminate = opt.minResolvedFraction <= 0 ||
                          resolved >= opt.minResolvedFraction * std::min(light.frames(), nu);

@@ -78,8 +78,8 @@ struct CodePruningOptions {
   bool keepMass = true;
   /// Backward elimination runs only when the illuminations resolve at least this fraction of
   /// the directions they could, min(P, ν) (`resolvedDirections`, recovery/windows.h): controlled
-  /// patterns resolve all of them, natural skies about a quarter. Otherwise rows are only
-  /// refit, rescaled and rounded (metadata `pruned_elimination` = 0). 0 = always eliminate.
+  /// patterns resolve all of them, natural skies about a quarter. Otherwise rows keep their
+  /// weights and are only rounded (metadata `pruned_elimination` = 0). 0 = always eliminate.
   double minResolvedFraction = 0.5;
   /// Hard limit on terms per row and channel (all slots together); 0 = none.
   int maxTerms = 0;
