@@ -38,17 +38,6 @@ void dropZeros(std::vector<int>& set, Eigen::VectorXd& w) {
   w.conservativeResize(std::int64_t(k));
 }
 
-// Removes index j from the inverse of a symmetric matrix (Schur complement: O(n²)).
-void removeFromInverse(Eigen::MatrixXd& inv, int j) {
-  const int n = int(inv.rows());
-  const double d = inv(j, j);
-  Eigen::VectorXd col = inv.col(j);
-  inv -= col * (col.transpose() / d);
-  // Delete row and column j.
-  for (int a = j; a + 1 < n; ++a) inv.row(a) = inv.row(a + 1);
-  for (int a = j; a + 1 < n; ++a) inv.col(a) = inv.col(a + 1);
-  inv.conservativeResize(n - 1, n - 1);
-}
 
 // Automatic weight precision (weightBits < 0): the fewest mantissa bits in [kAutoBitsMin,
 // kAutoBitsMax] whose rounding the row's data cannot see. At most 10 bits, so that every
@@ -84,10 +73,12 @@ double RowPruner::fit(const std::vector<int>& set, Eigen::VectorXd& w) {
     // The l1-ball solver takes equal blocks, one per slot: pad each slot's block with
     // zero variables (zero Gram rows: they never join, as their gradient is 0).
     const int S = int(p.cap.size());
-    std::vector<int> count(S, 0);
+    std::vector<int>& count = count_;
+    count.assign(std::size_t(S), 0);
     for (int a = 0; a < n; ++a) ++count[p.slot[set[a]]];
     const int m = std::max(1, *std::max_element(count.begin(), count.end()));
-    std::vector<int> pos(n);
+    std::vector<int>& pos = pos_;
+    pos.resize(std::size_t(n));
     std::fill(count.begin(), count.end(), 0);
     for (int a = 0; a < n; ++a) {
       const int s = p.slot[set[a]];
@@ -132,18 +123,35 @@ double RowPruner::residual(const std::vector<int>& set, const Eigen::VectorXd& w
 
 // Inverse of Q_FF for the terms in `set`. A tiny ridge keeps near-duplicate atoms
 // factorisable; the inverse only ranks candidates and proposes refits, which are checked.
-void RowPruner::inverseOf(const std::vector<int>& set, Eigen::MatrixXd& inv) const {
+void RowPruner::inverseOf(const std::vector<int>& set) {
   const int n = int(set.size());
-  Eigen::MatrixXd sub(n, n);
+  Eigen::MatrixXd& sub = invSub_;
+  sub.resize(n, n);
   double trace = 0;
   for (int a = 0; a < n; ++a) {
     for (int b = 0; b < n; ++b) sub(a, b) = p_->Q(set[a], set[b]);
     trace += sub(a, a);
   }
   sub.diagonal().array() += 1e-12 * trace / std::max(1, n) + std::numeric_limits<double>::min();
-  Eigen::LLT<Eigen::MatrixXd> llt(sub);
-  if (llt.info() == Eigen::Success) inv = llt.solve(Eigen::MatrixXd::Identity(n, n));
-  else inv = sub.diagonal().cwiseInverse().asDiagonal();
+  // The inverse lives in the top-left n × n of inv_, whose storage only grows (removals shrink
+  // its logical size, not the buffer).
+  if (inv_.rows() < n) inv_.resize(n, n);
+  invN_ = n;
+  llt_.compute(sub);
+  if (llt_.info() == Eigen::Success) inv_.topLeftCorner(n, n) = llt_.solve(Eigen::MatrixXd::Identity(n, n));
+  else inv_.topLeftCorner(n, n) = sub.diagonal().cwiseInverse().asDiagonal();
+}
+
+// Removes index j from the inverse of a symmetric matrix (Schur complement: O(n²)).
+void RowPruner::removeFromInverse(int j) {
+  const int n = invN_;
+  const double d = inv_(j, j);
+  col_ = inv_.col(j).head(n);
+  inv_.topLeftCorner(n, n) -= col_ * (col_.transpose() / d);
+  // Delete row and column j.
+  for (int a = j; a + 1 < n; ++a) inv_.row(a).head(n) = inv_.row(a + 1).head(n);
+  for (int a = j; a + 1 < n; ++a) inv_.col(a).head(n - 1) = inv_.col(a + 1).head(n - 1);
+  invN_ = n - 1;
 }
 
 // Whether rounding the kept (term, weight) pairs to `bits` mantissa bits is invisible. The refit
@@ -153,7 +161,10 @@ bool RowPruner::roundingInvisible(const std::vector<std::pair<int, double>>& kep
                                   int S) const {
   const RowProblem& p = *p_;
   const std::size_t n = kept.size();
-  std::vector<double> d(n), mass(std::size_t(S), 0.0);
+  std::vector<double>& d = roundDelta_;
+  std::vector<double>& mass = roundMass_;
+  d.resize(n);
+  mass.assign(std::size_t(S), 0.0);
   for (std::size_t a = 0; a < n; ++a) {
     d[a] = double(roundMantissa(float(kept[a].second), bits)) - kept[a].second;
     mass[std::size_t(p.slot[kept[a].first])] += p.h[std::size_t(kept[a].first)] * d[a];
@@ -200,13 +211,15 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
   // itself α − Q_FF⁻¹ e_j α_j / (Q_FF⁻¹)_jj. Both are exact while the weights are the
   // unconstrained least-squares solution (all positive, no cap binding); otherwise the
   // refit is a full non-negative (capped) solve.
-  if (set_.size() > 1 && (opt.significance > 0 || opt.maxTerms > 0)) inverseOf(set_, inv_);
+  // (Always formed: the masses' standard errors below need it even when nothing is eliminated.)
+  invN_ = 0;
+  if (set_.size() > 1) inverseOf(set_);
   // Mass (what smooth light sees) per slot, and its standard error in the full fit:
   // σ̂² hᵀ Q_FF⁻¹ h over the slot's terms.
   mass0_.assign(S, 0.0);
   massSe_.assign(S, 0.0);
   for (std::size_t e = 0; e < set_.size(); ++e) mass0_[p.slot[set_[e]]] += p.h[set_[e]] * w_[std::int64_t(e)];
-  if (set_.size() > 1 && inv_.rows() == std::int64_t(set_.size()))
+  if (set_.size() > 1 && invN_ == int(set_.size()))
     for (std::size_t a = 0; a < set_.size(); ++a)
       for (std::size_t b = 0; b < set_.size(); ++b)
         if (p.slot[set_[a]] == p.slot[set_[b]])
@@ -215,7 +228,8 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
     massSe_[p.slot[set_[0]]] = p.h[set_[0]] * p.h[set_[0]] / p.Q(set_[0], set_[0]);
   for (int s = 0; s < S; ++s) massSe_[s] = std::sqrt(std::max(0.0, sigma2 * massSe_[s]));
   auto massMoved = [&](const std::vector<int>& set, const Eigen::VectorXd& wt) {
-    std::vector<double> m(S, 0.0);
+    std::vector<double>& m = massTry_;
+    m.assign(std::size_t(S), 0.0);
     for (std::size_t e = 0; e < set.size(); ++e) m[p.slot[set[e]]] += p.h[set[e]] * wt[std::int64_t(e)];
     for (int s = 0; s < S; ++s)
       if (std::abs(m[s] - mass0_[s]) > opt.massTolerance * massSe_[s]) return true;
@@ -249,10 +263,10 @@ void RowPruner::prune(const RowProblem& p, int S, bool eliminate, const CodePrun
     w_ = wTry_;
     rss = rssTry;
     if (unconstrained) {
-      removeFromInverse(inv_, j);
+      removeFromInverse(j);
     } else {
       dropZeros(set_, w_);
-      if (set_.size() > 1) inverseOf(set_, inv_);
+      if (set_.size() > 1) inverseOf(set_);
       leastSquares = !p.capped || capsSlack(set_, w_);
     }
   }

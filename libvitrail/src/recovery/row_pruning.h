@@ -11,6 +11,7 @@
 // same decisions on the same quadratic, to rounding.
 #pragma once
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <utility>
 #include <vector>
@@ -53,17 +54,23 @@ class RowPruner {
   double fit(const std::vector<int>& set, Eigen::VectorXd& w);
   double residual(const std::vector<int>& set, const Eigen::VectorXd& w) const;
   bool capsSlack(const std::vector<int>& set, const Eigen::VectorXd& w) const;
-  void inverseOf(const std::vector<int>& set, Eigen::MatrixXd& inv) const;
+  void inverseOf(const std::vector<int>& set);  // Q_FF⁻¹ into inv_ (logical size invN_)
+  void removeFromInverse(int j);
   bool roundingInvisible(const std::vector<std::pair<int, double>>& kept, int bits, double sigma2, int S) const;
 
   const RowProblem* p_ = nullptr;
   NnlsSolver nnls_;
   L1BallSolver l1_;
-  Eigen::MatrixXd sub_, pad_, inv_;
+  Eigen::MatrixXd sub_, pad_, inv_, invSub_;
+  int invN_ = 0;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+  Eigen::VectorXd col_;
   Eigen::VectorXd qsub_, qpad_, x_, xpad_, muv_, w_, wTry_;
   std::vector<int> set_, trial_;
   std::vector<double> mass0_, massSe_;
-  mutable std::vector<double> sums_;
+  mutable std::vector<double> sums_, roundDelta_, roundMass_;
+  std::vector<double> massTry_;
+  std::vector<int> count_, pos_;
   std::vector<std::pair<int, double>> kept_;
 };
 
