@@ -688,8 +688,9 @@ TEST(DenseKernels, ProductRowIsProductColumnsBitForBitAndTheScreenHoldsItsBound)
     for (int j = 0; j < depth; ++j) b[j] = n01(rng) * std::pow(10.0, expo(rng));
     VectorXd full(rows);
     dense::productColumns(panels, b.data(), depth, 1, full.data(), rows);
-    std::vector<float> f(rows);
-    dense::screenProducts(screen, b.data(), f.data());
+    std::vector<float> f(rows), bf(depth);
+    for (int j = 0; j < depth; ++j) bf[j] = float(b[j]);
+    dense::screenProducts(screen, bf.data(), f.data());
     const double bmax = b.cwiseAbs().maxCoeff();
     for (int r = 0; r < rows; ++r) {
       EXPECT_EQ(dense::productRow(panels, r, b.data()), full[r]) << "row " << r;

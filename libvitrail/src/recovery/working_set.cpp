@@ -43,6 +43,7 @@ void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels&
   u_.resize(std::int64_t(S_) * nu_);
   v_.resize(std::int64_t(S_) * nu_);
   gf_.resize(std::size_t(S_) * K_);
+  vf_.resize(std::size_t(S_) * nu_);
   row_.resize(nu_);
   violators_.reserve(K_);
   keep_.reserve(K_);
@@ -180,8 +181,9 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
     v_.noalias() = *gram_ * u_;
     v_ -= b;
     double vmax[8] = {};
+    for (std::size_t i = 0; i < vf_.size(); ++i) vf_[i] = float(v_[std::int64_t(i)]);
     for (int s = 0; s < S_; ++s) {
-      dense::screenProducts(*screen_, v_.data() + std::int64_t(s) * nu_, gf_.data() + std::size_t(s) * K_);
+      dense::screenProducts(*screen_, vf_.data() + std::size_t(s) * nu_, gf_.data() + std::size_t(s) * K_);
       vmax[s] = v_.segment(std::int64_t(s) * nu_, nu_).cwiseAbs().maxCoeff();
     }
     const double errorScale = screen_->errorScale();

@@ -78,7 +78,7 @@ class AtomWorkingSet {
   L1BallSolver solver_;      // over `capacity_` rows: W's atoms, then zero atoms (they never join)
   Eigen::MatrixXd sub_;      // capacity × ν_s, the solver's dictionary
   Eigen::VectorXd qW_, aW_, u_, v_, row_;
-  std::vector<float> gf_;  // the screen's reduced gradients, per slot
+  std::vector<float> gf_, vf_;  // the screen's reduced gradients, and v in float, per slot
   std::vector<int> keep_, vars_;
   std::vector<std::pair<double, int>> violators_;
   double kkt_ = 0;

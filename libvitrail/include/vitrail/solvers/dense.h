@@ -84,15 +84,19 @@ struct RowPanels {
 /// dictionary, K × ν, 0.6 MB at K = 1024) is read from memory once per batch instead of once
 /// per column; a column costs 11–14 µs in a batch of 8 against 28 µs alone with cold caches
 /// (K = 1024, ν = 81, on the 2-core development machine).
+/// An unaligned load of a GCC vector type V from T elements (the kernels below).
+template <class V, class T>
+inline V loadVector(const T* p) {
+  V v;
+  __builtin_memcpy(&v, p, sizeof v);
+  return v;
+}
+
 inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t ldb, std::ptrdiff_t m, double* C,
                            std::ptrdiff_t ldc) {
   // Eight 4-wide accumulators by name (an array of 32 doubles is kept on the stack by GCC).
   typedef double V4 __attribute__((vector_size(32)));
-  auto load = [](const double* p) {
-    V4 v;
-    __builtin_memcpy(&v, p, sizeof v);
-    return v;
-  };
+  const auto load = loadVector<V4, double>;
   constexpr int R = RowPanels::kRows;
   const std::ptrdiff_t depth = A.depth;
   // Rows past the watermark are zero whatever B is (B finite): written, not computed.
@@ -175,22 +179,13 @@ struct RowPanelsF {
   static constexpr double kAbsoluteError = 1e-30;
 };
 
-/// c = A b in float for a screen whose error `RowPanelsF::errorScale` bounds (b in double,
-/// rounded here). Rows past `rows` are not written.
-inline void screenProducts(const RowPanelsF& A, const double* b, float* c) {
+/// c = A b in float for a screen whose error `RowPanelsF::errorScale` bounds, b the double
+/// vector rounded to float (by the caller, into its own buffer). Rows past `rows` are not written.
+inline void screenProducts(const RowPanelsF& A, const float* bv, float* c) {
   typedef float V8 __attribute__((vector_size(32)));
-  auto load = [](const float* p) {
-    V8 v;
-    __builtin_memcpy(&v, p, sizeof v);
-    return v;
-  };
+  const auto load = loadVector<V8, float>;
   constexpr int R = RowPanelsF::kRows;
   const std::ptrdiff_t depth = A.depth;
-  float bf[256];
-  std::vector<float> bigger;
-  float* bv = bf;
-  if (depth > 256) bigger.resize(std::size_t(depth)), bv = bigger.data();
-  for (std::ptrdiff_t i = 0; i < depth; ++i) bv[i] = float(b[i]);
   for (std::ptrdiff_t r0 = 0; r0 < A.rows; r0 += R) {
     const float* panel = A.data.data() + r0 * depth;
     V8 c0 = {}, c1 = {}, c2 = {}, c3 = {};
