@@ -681,6 +681,7 @@ TEST(DenseKernels, ProductRowIsProductColumnsBitForBitAndTheScreenHoldsItsBound)
     for (int j = 0; j < depth; ++j) A(i, j) = n01(rng) * std::pow(10.0, expo(rng) / 3);
   dense::RowPanels panels;
   panels.assign(A.data(), rows, depth, rows);
+  const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> byRow = A;
   dense::RowPanelsF screen;
   screen.assign(A.data(), rows, depth, rows);
   for (int t = 0; t < 20; ++t) {
@@ -693,7 +694,7 @@ TEST(DenseKernels, ProductRowIsProductColumnsBitForBitAndTheScreenHoldsItsBound)
     dense::screenProducts(screen, bf.data(), f.data());
     const double bmax = b.cwiseAbs().maxCoeff();
     for (int r = 0; r < rows; ++r) {
-      EXPECT_EQ(dense::productRow(panels, r, b.data()), full[r]) << "row " << r;
+      EXPECT_EQ(dense::productRow(byRow.row(r).data(), depth, b.data()), full[r]) << "row " << r;
       const double exact = A.row(r).dot(b);
       EXPECT_LE(std::abs(double(f[r]) - exact),
                 screen.errorScale() * screen.rowL1[r] * bmax + dense::RowPanelsF::kAbsoluteError)

@@ -59,6 +59,16 @@ struct SolveConfig {
   int width = 0;
   Eigen::MatrixXd design;       // K_s × width², row-major convention (atom j = row j)
   std::vector<CodeTerm> terms;  // per design atom: atom index and shift (weight unused)
+  // The design row by row, and each row's sum (its mass when the window is on the plane): the
+  // in-loop pruning reads a row's atoms one at a time, which the column-major design strides.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> byRow;
+  std::vector<double> rowMass;
+  void indexRows() {
+    byRow = design;
+    rowMass.assign(std::size_t(design.rows()), 0.0);
+    for (std::int64_t j = 0; j < byRow.rows(); ++j)
+      for (std::int64_t m = 0; m < byRow.cols(); ++m) rowMass[std::size_t(j)] += byRow(j, m);
+  }
 };
 
 std::vector<SolveConfig> makeConfigs(const Dictionary& dict, int delta, ShiftMode mode) {
@@ -153,7 +163,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   const bool centreOnly = opt.shiftMode == ShiftMode::Auto && resolved <= supportCells;
   const ShiftMode shiftMode = opt.shiftMode != ShiftMode::Auto ? opt.shiftMode
                               : (resolved > supportCells ? ShiftMode::Joint : ShiftMode::Average);
-  const std::vector<SolveConfig> configs = makeConfigs(dict, centreOnly ? 0 : opt.shift, shiftMode);
+  std::vector<SolveConfig> configs = makeConfigs(dict, centreOnly ? 0 : opt.shift, shiftMode);
   const int R = int(configs.size());
   const int wsw = configs.front().width, nus = wsw * wsw;
   const int Ks = int(configs.front().design.rows());
@@ -214,7 +224,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     // In-loop pruning: the solved row's terms, their (slot, design atom) and its quadratic.
     std::vector<CodeTerm> raw;
     std::vector<std::pair<int, int>> rawVars;
-    std::vector<int> solverVars;
+    std::vector<int> solverVars, nonzero;
     std::vector<char> inside;  // window cells on the light plane (the terms' on-plane mass)
     detail::RowProblem row;
     detail::RowPruner pruner;
@@ -224,11 +234,11 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
   // Column generation (working_set.h) pays when the design is much larger than what a window's
   // codes use; below the set's capacity it would only add the checks.
   const bool useSet = opt.workingSet && Ks > kWorkingSetAtoms;
-  std::vector<dense::RowPanels> designPanels(useSet ? R : 0);  // shared by the sets of every thread
-  std::vector<dense::RowPanelsF> designScreens(useSet ? R : 0);
-  for (std::size_t r = 0; r < designPanels.size(); ++r) {
+  if (pruneInLoop || useSet)
+    for (SolveConfig& cfg : configs) cfg.indexRows();
+  std::vector<dense::RowPanelsF> designScreens(useSet ? R : 0);  // shared by the sets of every thread
+  for (std::size_t r = 0; r < designScreens.size(); ++r) {
     const Eigen::MatrixXd& d = configs[r].design;
-    designPanels[r].assign(d.data(), d.rows(), d.cols(), d.rows());
     designScreens[r].assign(d.data(), d.rows(), d.cols(), d.rows());
   }
   std::vector<Workspace> work(nthreads);
@@ -242,7 +252,7 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
       w.sets.resize(std::size_t(C) * R);
       for (int c = 0; c < C; ++c)
         for (int r = 0; r < R; ++r)
-          w.sets[std::size_t(c) * R + r].init(configs[r].design, designPanels[r], designScreens[r], S, opt.tolerance,
+          w.sets[std::size_t(c) * R + r].init(configs[r].design, configs[r].byRow.data(), designScreens[r], S, opt.tolerance,
                                               kWorkingSetAtoms);
     }
     w.bs.resize(std::int64_t(S) * nus);
@@ -309,13 +319,25 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     rp.slot.clear();
     rp.cap.assign(S, kInf);
     rp.capped = false;
+    // The solution's non-zeros, ascending: the working set knows them; a solve over the whole
+    // design is scanned.
+    const std::vector<int>* nonzero = set ? &set->support() : &w.nonzero;
+    if (!set) {
+      w.nonzero.clear();
+      for (int i = 0; i < S * Ks; ++i)
+        if (w.alpha[i] > 0) w.nonzero.push_back(i);
+    }
+    std::size_t at = 0;
     for (int s = 0; s < S; ++s) {
+      const std::size_t first = at;
+      while (at < nonzero->size() && (*nonzero)[at] < (s + 1) * Ks) ++at;
       // The negligible weights go first, as the unpruned path drops them (dropBelow).
       float top = 0;
-      for (int j = 0; j < Ks; ++j) top = std::max(top, float(w.alpha[std::int64_t(s) * Ks + j]));
+      for (std::size_t i = first; i < at; ++i) top = std::max(top, float(w.alpha[(*nonzero)[i]]));
       const float cut = float(opt.dropBelow) * top;
-      for (int j = 0; j < Ks; ++j) {
-        const double a = w.alpha[std::int64_t(s) * Ks + j];
+      for (std::size_t i = first; i < at; ++i) {
+        const int j = (*nonzero)[i] - s * Ks;
+        const double a = w.alpha[(*nonzero)[i]];
         if (!(a > 0) || !(float(a) > cut)) continue;
         CodeTerm term = cfg.terms[j];
         term.weight = float(a);
@@ -347,20 +369,31 @@ Ltm recoverSparse(ConstStackView Y, ConstStackView L, const BandGeometry& g, con
     const Anchor a = outGeometry.anchor(px, py);
     const int off = (outGeometry.window() - wsw) / 2;
     w.inside.resize(std::size_t(nus));
+    bool allInside = true;
     for (int ci = 0; ci < wsw; ++ci)
-      for (int cj = 0; cj < wsw; ++cj)
-        w.inside[std::size_t(ci) * wsw + cj] = outGeometry.cellInside(a, ci + off, cj + off);
+      for (int cj = 0; cj < wsw; ++cj) {
+        const bool in = outGeometry.cellInside(a, ci + off, cj + off);
+        w.inside[std::size_t(ci) * wsw + cj] = in;
+        allInside = allInside && in;
+      }
     rp.q.resize(n);
     rp.weights.resize(n);
     for (int e = 0; e < n; ++e) rp.weights[e] = w.raw[std::size_t(e)].weight;
     rp.h.assign(std::size_t(n), 0.0);
     for (int e = 0; e < n; ++e) {
       const auto [s, j] = w.rawVars[e];
-      const auto d = cfg.design.row(j);
-      rp.q[e] = d.dot(w.bs.segment(std::int64_t(s) * nus, nus).transpose());
+      const double* d = cfg.byRow.row(j).data();
+      const double* b = w.bs.data() + std::int64_t(s) * nus;
+      double q = 0;
+      for (int m = 0; m < nus; ++m) q += d[m] * b[m];
+      rp.q[e] = q;
       double h = 0;
-      for (int m = 0; m < nus; ++m)
-        if (w.inside[std::size_t(m)]) h += d[m];
+      if (allInside) {
+        h = cfg.rowMass[std::size_t(j)];
+      } else {
+        for (int m = 0; m < nus; ++m)
+          if (w.inside[std::size_t(m)]) h += d[m];
+      }
       rp.h[std::size_t(e)] = h;
     }
     rp.yy = w.y.squaredNorm();

@@ -19,10 +19,10 @@ constexpr int kJoinPerCheck = 16;
 constexpr int kMaxRounds = 200;
 }  // namespace
 
-void AtomWorkingSet::init(const Eigen::MatrixXd& design, const dense::RowPanels& panels,
-                          const dense::RowPanelsF& screen, int groups, double tolerance, int capacity) {
+void AtomWorkingSet::init(const Eigen::MatrixXd& design, const double* byRow, const dense::RowPanelsF& screen,
+                          int groups, double tolerance, int capacity) {
   design_ = &design;
-  panels_ = &panels;
+  byRow_ = byRow;
   screen_ = &screen;
   K_ = int(design.rows());
   nu_ = int(design.cols());
@@ -82,7 +82,7 @@ bool AtomWorkingSet::add(int k) {
   const int j = int(atoms_.size());
   slotOf_[k] = j;
   atoms_.push_back(k);
-  row_ = design_->row(k).transpose();
+  row_ = Eigen::Map<const Eigen::VectorXd>(byRow_ + std::size_t(k) * nu_, nu_);
   sub_.row(j) = row_.transpose();
   // One atom: the solver keeps its window and cached columns (a bulk change re-forms them).
   if (!dirty_) solver_.replaceAtom(j, row_.data());
@@ -161,13 +161,19 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
     const int n = int(atoms_.size());
     alpha.setZero();
     u_.setZero();
+    support_.clear();
     for (int s = 0; s < S_; ++s)
       for (int j = 0; j < n; ++j) {
         const double a = aW_[std::int64_t(s) * W + j];
         if (!(a > 0)) continue;
         alpha[std::int64_t(s) * K_ + atoms_[j]] = a;
-        u_.segment(std::int64_t(s) * nu_, nu_) += a * sub_.row(j).transpose();  // u = (I ⊗ D_W)ᵀ α_W
+        support_.push_back(s * K_ + atoms_[j]);
+        // u = (I ⊗ D_W)ᵀ α_W, from the row-major design (sub_'s rows are strided).
+        const double* d = byRow_ + std::size_t(atoms_[j]) * nu_;
+        double* u = u_.data() + std::int64_t(s) * nu_;
+        for (int m = 0; m < nu_; ++m) u[m] += a * d[m];
       }
+    std::sort(support_.begin(), support_.end());
     const Eigen::VectorXd& theta = solver_.capMultipliers();
     // The restricted problem's scale is at most the whole problem's: checking against it is the
     // stricter test, so a pass certifies the whole problem.
@@ -201,7 +207,7 @@ SolverInfo AtomWorkingSet::solve(const Eigen::VectorXd& b, const Eigen::VectorXd
       if (certain) continue;
       double r = std::numeric_limits<double>::infinity();
       for (int s = 0; s < S_; ++s)
-        if (mu[s] > 0) r = std::min(r, dense::productRow(*panels_, k, v_.data() + std::int64_t(s) * nu_) + theta[s]);
+        if (mu[s] > 0) r = std::min(r, dense::productRow(byRow_ + std::size_t(k) * nu_, nu_, v_.data() + std::int64_t(s) * nu_) + theta[s]);
       if (r < 0) worstOut = std::max(worstOut, -r);
       if (r < -gtol) violators_.emplace_back(r, k);
     }

@@ -28,11 +28,12 @@ namespace vitrail::detail {
 
 class AtomWorkingSet {
  public:
-  /// design: K_s × ν_s (row j = design atom j), the same in `RowPanels` form (the checks) and
-  /// in `RowPanelsF` form (their float screen), all shared by the sets of every thread and
-  /// outliving the object; `groups` slots (eq. 12: 3). `capacity`: atoms the set holds.
-  void init(const Eigen::MatrixXd& design, const dense::RowPanels& panels, const dense::RowPanelsF& screen,
-            int groups, double tolerance, int capacity);
+  /// design: K_s × ν_s (row j = design atom j), the same row-major in `byRow` (K_s · ν_s
+  /// doubles: one atom's cells contiguous; the checks) and in `RowPanelsF` form (their float
+  /// screen), all shared by the sets of every thread and outliving the object; `groups` slots
+  /// (eq. 12: 3). `capacity`: atoms the set holds.
+  void init(const Eigen::MatrixXd& design, const double* byRow, const dense::RowPanelsF& screen, int groups,
+            double tolerance, int capacity);
 
   /// Empties the set (a new row of windows: results must not depend on what was solved before).
   void clear();
@@ -51,6 +52,9 @@ class AtomWorkingSet {
   /// (every atom of the last solution is): from the restricted solver's column cache.
   void supportGram(const std::vector<std::pair<int, int>>& terms, Eigen::MatrixXd& Q);
 
+  /// Of the last solve: the positions in alpha (slot · K_s + design atom) of its non-zero
+  /// weights, ascending — the callers' per-row work without K_s-long scans.
+  const std::vector<int>& support() const { return support_; }
   /// Of the last solve, over the whole dictionary.
   double kktViolation() const { return kkt_; }
   bool usedFallback() const { return fallback_; }
@@ -65,7 +69,7 @@ class AtomWorkingSet {
   void sync();
 
   const Eigen::MatrixXd* design_ = nullptr;
-  const dense::RowPanels* panels_ = nullptr;   // the whole design, for the checks
+  const double* byRow_ = nullptr;              // the whole design row-major (u, the checks)
   const dense::RowPanelsF* screen_ = nullptr;  // and in float, for their screen
   int K_ = 0, nu_ = 0, S_ = 1, capacity_ = 0;
   double tol_ = 1e-8;
@@ -79,7 +83,7 @@ class AtomWorkingSet {
   Eigen::MatrixXd sub_;      // capacity × ν_s, the solver's dictionary
   Eigen::VectorXd qW_, aW_, u_, v_, row_;
   std::vector<float> gf_, vf_;  // the screen's reduced gradients, and v in float, per slot
-  std::vector<int> keep_, vars_;
+  std::vector<int> keep_, vars_, support_;
   std::vector<std::pair<double, int>> violators_;
   double kkt_ = 0;
   bool fallback_ = false;

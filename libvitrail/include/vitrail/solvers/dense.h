@@ -137,15 +137,18 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
   }
 }
 
-/// Row r of `productColumns(A, b, ...)`'s result alone, with the same arithmetic (the same
-/// products summed in the same order): the same bits.
-inline double productRow(const RowPanels& A, std::ptrdiff_t r, const double* b) {
-  if (r >= A.live) return 0.0;
-  constexpr int R = RowPanels::kRows;
-  const std::ptrdiff_t p = r / R, lane = r % R;
-  const double* a = A.data.data() + p * R * A.depth + lane;
+/// One row of `productColumns(A, b, ...)`'s result from that row of A stored contiguously
+/// (`depth` values), with the same arithmetic (the same products summed in the same order, one
+/// lane's FMA chain): the same bits, without the panels' 32-row stride.
+inline double productRow(const double* row, std::ptrdiff_t depth, const double* b) {
   double acc = 0.0;
-  for (std::ptrdiff_t i = 0; i < A.depth; ++i) acc += b[i] * a[i * R];
+  // productColumns' vector code is contracted to FMAs where the target has them; a contiguous
+  // scalar loop is not (GCC vectorises its products and adds them in order), so say it.
+#ifdef __FMA__
+  for (std::ptrdiff_t i = 0; i < depth; ++i) acc = __builtin_fma(b[i], row[i], acc);
+#else
+  for (std::ptrdiff_t i = 0; i < depth; ++i) acc += b[i] * row[i];
+#endif
   return acc;
 }
 
