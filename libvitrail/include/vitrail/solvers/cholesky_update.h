@@ -84,18 +84,41 @@ inline void choleskySolveBackward(const double* L, int k, int lda, double* r) {
 
 /// Solves \f$ L L^\top z = r \f$ in place (r becomes z). Column sweeps with the inner loops (an
 /// axpy forward, a dot product backward) handed to Eigen, which vectorises both: active-set
-/// methods solve with their factor two or more times per step.
+/// methods solve with their factor two or more times per step. The sweeps multiply by the
+/// diagonal's reciprocals, formed first: k independent divisions overlap in the pipeline,
+/// where dividing in the sweeps puts 2k of them on the solve's dependency chain (at the k ≈ 10–30
+/// of a pixel's code, that chain was half the solve's time).
 inline void choleskySolve(const double* L, int k, int lda, double* r) {
   using Vec = Eigen::Map<Eigen::VectorXd>;
   using CVec = Eigen::Map<const Eigen::VectorXd>;
+  constexpr int kStack = 256;
+  if (k > kStack) {
+    for (int j = 0; j < k; ++j) {
+      const double* cj = L + std::size_t(j) * lda;
+      const double zj = r[j] / cj[j];
+      r[j] = zj;
+      const int len = k - j - 1;
+      if (len > 0) Vec(r + j + 1, len) -= zj * CVec(cj + j + 1, len);
+    }
+    choleskySolveBackward(L, k, lda, r);
+    return;
+  }
+  double inv[kStack];
+  for (int j = 0; j < k; ++j) inv[j] = 1.0 / L[std::size_t(j) * lda + j];
   for (int j = 0; j < k; ++j) {
     const double* cj = L + std::size_t(j) * lda;
-    const double zj = r[j] / cj[j];
+    const double zj = r[j] * inv[j];
     r[j] = zj;
     const int len = k - j - 1;
     if (len > 0) Vec(r + j + 1, len) -= zj * CVec(cj + j + 1, len);
   }
-  choleskySolveBackward(L, k, lda, r);
+  for (int j = k - 1; j >= 0; --j) {
+    const double* cj = L + std::size_t(j) * lda;
+    const int len = k - j - 1;
+    double acc = r[j];
+    if (len > 0) acc -= CVec(cj + j + 1, len).dot(CVec(r + j + 1, len));
+    r[j] = acc * inv[j];
+  }
 }
 
 }  // namespace vitrail::dense
