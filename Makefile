@@ -43,6 +43,7 @@ figures: bootstrap
 	$(PY) bench/bench_code_size.py --material homogeneous --camera 64 --light 32 \
 	  --chart $(FIGURES)/code_size_homogeneous.png --json $(RESULTS)/code_size_homogeneous.json
 	$(PY) bench/bench_recovery_choices.py --json $(RESULTS)/recovery_choices.json
+	$(PY) bench/bench_ensemble.py --members 8 16 --json $(RESULTS)/ensemble.json
 	$(PY) examples/natural_light_demo.py --out $(FIGURES)/natural
 	$(PY) examples/plan_capture_check.py --json $(RESULTS)/plan_capture.json
 	cp $(FIGURES)/natural/results.json $(RESULTS)/natural_light.json

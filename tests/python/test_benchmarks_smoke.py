@@ -29,6 +29,7 @@ BENCHMARKS = [
      ("recovery", "relight", "context")),
     ("bench_code_size.py", (), "recover_sparse default (compact)", ("default", "rows")),
     ("bench_recovery_choices.py", (), "range over the", ("shift_modes", "shift_under_skies", "sky_condition_numbers", "context")),
+    ("bench_ensemble.py", (), "ensemble against one recovery", ("rows", "context")),
     ("bench_tiled_memory.py", (), "tiled / in-memory", ("runs", "bound")),
     ("bench_scale.py", ("distributed",), "whole Rose window", ("runs", "rose_hours_this_box", "context")),
     ("bench_lod_node.py", ("bpy",), "pyramid", ("results",)),

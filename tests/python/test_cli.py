@@ -132,6 +132,16 @@ def test_learn_then_sparse_recovery_from_manifest(capsys, acquisition, tmp_path)
                        "--mu", "bogus", "--out", tmp_path / "bad.exr")
     assert code == 2 and "--mu" in err and not (tmp_path / "bad.exr").exists()
 
+    # --ensemble: the mean of N recoveries from frame subsets, in memory only.
+    code, _, err = run(capsys, "recover", "--manifest", acquisition / "manifest.json", "--dictionary", d,
+                       "--shift", 0, "--ensemble", 2, "--out", tmp_path / "e.exr")
+    assert code == 0, err
+    md = vitrail.load(str(tmp_path / "e.exr")).metadata
+    assert md["ensemble_members"] == 2 and md["ensemble_subsets"].count(";") == 1
+    code, _, err = run(capsys, "recover", "--manifest", acquisition / "manifest.json", "--dictionary", d,
+                       "--ensemble", 2, "--tile", 8, "--out", tmp_path / "et.exr")
+    assert code == 2 and "--ensemble runs in memory" in err and not (tmp_path / "et.exr").exists()
+
 
 def test_bad_shape_names_the_file(capsys, acquisition, tmp_path):
     bad = tmp_path / "observations.npy"

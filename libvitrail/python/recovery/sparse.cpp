@@ -2,6 +2,7 @@
 // Bindings of recovery/sparse.h: recover_sparse (eqs. 10-12), and the parsers of its mu and
 // shift_mode arguments that recover_tiled shares (common.h).
 #include "../common.h"
+#include "vitrail/recovery/ensemble.h"
 #include "vitrail/recovery/sparse.h"
 
 #include <cmath>
@@ -39,7 +40,7 @@ void bindRecoverySparse(py::module_& m) {
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
                              int threads, double tolerance, bool warmStart, bool workingSet, bool prune, double pruneSignificance,
                              double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object saturation,
-                             py::object progress) {
+                             int ensemble, double ensembleFraction, std::uint64_t ensembleSeed, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -61,7 +62,13 @@ void bindRecoverySparse(py::module_& m) {
         opt.saturation = parseSaturation(saturation, "recover_sparse");
         PyProgress cb(progress);
         opt.progress = cb.get();
-        return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
+        if (ensemble < 0) throw py::value_error("recover_sparse: ensemble must be >= 0 (0: one recovery), got " + std::to_string(ensemble));
+        if (ensemble == 0) return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
+        EnsembleOptions eo;
+        eo.members = ensemble;
+        eo.fraction = ensembleFraction;
+        eo.seed = ensembleSeed;
+        return runWithProgress(cb, [&] { return recoverSparseEnsemble(yv, lv, g, dict, opt, eo); });
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::arg("dictionary"), py::arg("mu") = "auto",
       py::arg("shift") = SparseRecoveryOptions{}.shift, py::kw_only(),
@@ -73,7 +80,9 @@ void bindRecoverySparse(py::module_& m) {
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
-      py::arg("saturation") = "auto", py::arg("progress") = py::none(),
+      py::arg("saturation") = "auto", py::arg("ensemble") = 0,
+      py::arg("ensemble_fraction") = EnsembleOptions{}.fraction, py::arg("ensemble_seed") = EnsembleOptions{}.seed,
+      py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 
 mu: 'auto' (uncapped fit; outlier masses above mu_scale x the 99th percentile capped), a number, an
@@ -83,7 +92,9 @@ translated atoms); 'auto' takes joint when P > support^2 (the dictionary's), els
 working_set (default on): each solve on the atoms the neighbouring codes use, checked against the
 whole dictionary and re-solved with any violating atom (the same certified optimum, faster at large K).
 prune (default on): compact codes, each row pruned by backward elimination on the same data and refit
-(see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).)doc");
+(see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).
+ensemble (default 0: off): the mean of that many recoveries, each from a random ensemble_fraction of
+the frames (drawn from ensemble_seed; recovery/ensemble.h) - for few controlled patterns.)doc");
 }
 
 }  // namespace vitrail::python

@@ -90,6 +90,9 @@ def add_parser(subparsers) -> None:
                          "material's support cells (default: auto)")
     sp.add_argument("--coupled", action="store_true",
                     help="eq. (12): three codes per output channel over the stacked RGB window")
+    sp.add_argument("--ensemble", type=nonneg_int, metavar="N", default=0,
+                    help="average N recoveries, each from a random 90%% of the frames (bagging: for few "
+                         "controlled patterns; N times the cost; in memory only, not with --tile) (default: 0, off)")
     add_common(p)
     p.set_defaults(func=run, parser=p)
 
@@ -129,6 +132,10 @@ def run(args) -> int:
                 parser.error(f"{flag} needs --dictionary (sparse recovery, eqs. 10-12)")
         if args.coupled:
             parser.error("--coupled needs --dictionary (eq. 12)")
+        if args.ensemble:
+            parser.error("--ensemble needs --dictionary (sparse recovery, eqs. 10-12)")
+    if args.ensemble and (args.tile or args.scheduler):
+        parser.error("--ensemble runs in memory: drop --tile/--scheduler (tiled recovery has no ensemble)")
     mu = _parse_mu(args.mu) if args.dictionary else None
     if not args.out.lower().endswith(".exr"):
         parser.error(f"--out {args.out}: the LTM file must end in .exr")
@@ -317,7 +324,8 @@ def _recovery_options(args, D, mu) -> dict:
         return dict(saturation=saturation)
     return dict(mu=None if mu == "unbounded" else mu, shift=1 if args.shift is None else args.shift,
                 shift_mode=args.shift_mode or "auto", coupled=args.coupled,
-                mu_scale=1.0 if args.mu_scale is None else args.mu_scale, saturation=saturation)
+                mu_scale=1.0 if args.mu_scale is None else args.mu_scale, saturation=saturation,
+                **(dict(ensemble=args.ensemble) if args.ensemble else {}))
 
 
 def _recover_in_memory(inputs: _Inputs, g, D, options: dict, args):

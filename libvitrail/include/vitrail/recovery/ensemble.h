@@ -1,0 +1,48 @@
+// SPDX-License-Identifier: Apache-2.0
+/// \file
+/// \brief Eqs. (10)–(12) bagged over frame subsets: the average of M recoveries, each solved from
+/// its own random subset of the frames.
+///
+/// Why: with few controlled patterns (P well below the ν = w² cells of a window), one solve's
+/// certified optimum is a sparse vertex of the dictionary's cone, and which of the many codes that
+/// fit the data it lands on is decided by the noise. Each member of the ensemble sees a different
+/// subset of the frames and lands elsewhere; their average (bagging) averages those choices out,
+/// as an estimate of T: its codes are the union of the members' terms, each weight the mean of the
+/// members' (an exact representation of the averaged T, with more terms a row than one member's).
+///
+/// When: with few controlled patterns (P well below ν), where every case measured gained; from
+/// P ≈ ν/2 a floodlight relit loses about a decibel. Figures (they go stale here, so they live
+/// there): docs/decisions.md, "Bagging eq. (10) over frame subsets", from `bench/bench_ensemble.py`.
+/// It costs M recoveries of round(fraction · P) frames each. Off by default.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "vitrail/recovery/sparse.h"
+
+namespace vitrail {
+
+/// Options of `recoverSparseEnsemble`.
+struct EnsembleOptions {
+  int members = 16;         ///< M recoveries averaged
+  double fraction = 0.9;    ///< share of the frames each member keeps (rounded; at least one frame)
+  std::uint64_t seed = 0;   ///< the subsets are drawn from this seed (the same seed, the same LTM)
+};
+
+/// The frame subsets `recoverSparseEnsemble` solves, ascending indices into the P frames: member m
+/// keeps round(fraction · P) frames (at least 1) drawn without replacement from `seed`.
+/// \throw InvalidArgument if members < 1, fraction is not in (0, 1] or P < 1.
+std::vector<std::vector<int>> ensembleSubsets(int frames, const EnsembleOptions& options);
+
+/// M = options.members recoveries by `recoverSparse(…, sparse)`, member m from the frames of
+/// `ensembleSubsets(P, options)[m]`, averaged into one coded LTM (same geometry, coupling and
+/// dictionary as one member's). Metadata: one member's, with `patterns` = P, the solves' counts
+/// summed and their worst figures (KKT, conditioning) the worst over members, `ensemble_members`,
+/// `ensemble_fraction`, `ensemble_seed` and `ensemble_subsets` (the members' frames, "0,2,…;1,…").
+/// Progress and cancellation: `sparse.progress`, over all members.
+/// \throw InvalidArgument as recoverSparse and ensembleSubsets; Cancelled if the callback said stop.
+Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
+                          const SparseRecoveryOptions& sparse, const EnsembleOptions& options = {});
+
+}  // namespace vitrail

@@ -1,0 +1,104 @@
+"""recover_sparse(ensemble=N): the mean of N recoveries from random frame subsets (bagging),
+checked against the members recomputed through the public API, and its measured effect with few
+controlled patterns (recovery/ensemble.h; docs/decisions.md, "Bagging eq. (10) over frame subsets")."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vitrail
+import vitrail.simulate as sim
+
+
+def snr(ref, x):
+    return 10 * np.log10((ref ** 2).sum() / ((ref - x) ** 2).sum())
+
+
+@pytest.fixture(scope="module")
+def case():
+    g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(8, 8), window=5)
+    sample = sim.glass(vitrail.BandGeometry(camera_size=(24, 24), light_size=(12, 12), window=5), channels=1,
+                       material="heterogeneous", seed=1)
+    target = sim.glass(g, channels=1, material="heterogeneous", seed=2)
+    D = vitrail.learn_dictionary(sample.ltm, atoms=24, shift=0, epsilon=0.02, seed=0, epochs=3)
+    L = sim.patterns("gaussian", 10, light_size=g.light_size, seed=3)
+    Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
+    return g, D, L, Y
+
+
+def test_the_ensemble_is_the_mean_of_its_members(case):
+    g, D, L, Y = case
+    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, ensemble_fraction=0.7, ensemble_seed=5)
+    md = ens.metadata
+    assert md["ensemble_members"] == 3 and md["ensemble_seed"] == 5 and md["patterns"] == 10
+    subsets = [[int(i) for i in s.split(",")] for s in md["ensemble_subsets"].split(";")]
+    assert len(subsets) == 3 and len({tuple(s) for s in subsets}) == 3
+    members = []
+    for s in subsets:
+        assert len(s) == 7 and s == sorted(set(s)) and 0 <= s[0] and s[-1] < 10
+        members.append(vitrail.recover_sparse(Y[s], L[s], g, D))
+    mean = np.mean([m.decode().band() for m in members], axis=0)
+    np.testing.assert_allclose(ens.decode().band(), mean, rtol=1e-5, atol=1e-7 * float(mean.max()))
+    assert md["solves"] == sum(m.metadata["solves"] for m in members)
+    assert md["max_kkt_violation"] == max(m.metadata["max_kkt_violation"] for m in members)
+    # The union of the members' terms: no (atom, shift) twice in a row.
+    codes = ens.codes()
+    starts = codes["row_start"].astype(np.int64)
+    for r in range(0, len(starts) - 1, 17):
+        keys = list(zip(codes["atom"][starts[r]:starts[r + 1]], codes["dx"][starts[r]:starts[r + 1]],
+                        codes["dy"][starts[r]:starts[r + 1]]))
+        assert len(keys) == len(set(keys))
+
+
+def test_all_frames_in_every_member_is_one_recovery(case):
+    g, D, L, Y = case
+    one = vitrail.recover_sparse(Y, L, g, D)
+    two = vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_fraction=1.0)
+    np.testing.assert_allclose(two.decode().band(), one.decode().band(), rtol=1e-6, atol=1e-9)
+    assert two.metadata["solves"] == 2 * one.metadata["solves"]
+
+
+def test_the_seed_decides_the_subsets(case):
+    g, D, L, Y = case
+    a = vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_seed=1)
+    b = vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_seed=1)
+    c = vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_seed=2)
+    assert a.metadata["ensemble_subsets"] == b.metadata["ensemble_subsets"] != c.metadata["ensemble_subsets"]
+    np.testing.assert_array_equal(a.codes()["weight"], b.codes()["weight"])
+
+
+def test_bad_ensemble_arguments_are_named(case):
+    g, D, L, Y = case
+    with pytest.raises(ValueError, match="ensemble must be >= 0"):
+        vitrail.recover_sparse(Y, L, g, D, ensemble=-1)
+    for f in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="ensemble_fraction must be in"):
+            vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_fraction=f)
+
+
+def test_progress_runs_once_over_all_members_and_cancels(case):
+    g, D, L, Y = case
+    seen = []
+    vitrail.recover_sparse(Y, L, g, D, ensemble=3, progress=lambda f: seen.append(f) or True)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0) and seen[0] < 1 / 3
+    with pytest.raises(vitrail.Cancelled):
+        vitrail.recover_sparse(Y, L, g, D, ensemble=3, progress=lambda f: f < 0.5)
+
+
+def test_few_patterns_gain_on_average_over_four_windows():
+    """12 Gaussian patterns of 81 cells, four held-out windows and dictionaries: the measured
+    regime where bagging helps (+1.6 dB mean SNR of T when this test was written, worst +0.0)."""
+    g = vitrail.BandGeometry(camera_size=(32, 32), light_size=(32, 32), window=9)
+    gains = []
+    for seed in range(4):
+        sample = sim.glass(vitrail.BandGeometry(camera_size=(48, 48), light_size=(48, 48), window=9), channels=1,
+                           material="heterogeneous", seed=10 + seed)
+        target = sim.glass(g, channels=1, material="heterogeneous", seed=20 + seed)
+        D = vitrail.learn_dictionary(sample.ltm, atoms=64, shift=1, epsilon=0.02, seed=seed, epochs=4)
+        L = sim.patterns("gaussian", 12, light_size=g.light_size, seed=30 + seed)
+        Y = sim.observe(target.ltm, L, noise=0.01, seed=40 + seed)
+        T = target.ltm.band()
+        one = snr(T, vitrail.recover_sparse(Y, L, g, D).decode().band())
+        ens = snr(T, vitrail.recover_sparse(Y, L, g, D, ensemble=16).decode().band())
+        gains.append(ens - one)
+    assert np.mean(gains) >= 1.0 and min(gains) >= -0.5, gains
