@@ -102,3 +102,21 @@ def test_few_patterns_gain_on_average_over_four_windows():
         ens = snr(T, vitrail.recover_sparse(Y, L, g, D, ensemble=16).decode().band())
         gains.append(ens - one)
     assert np.mean(gains) >= 1.0 and min(gains) >= -0.5, gains
+
+
+@pytest.mark.parametrize("opts", [dict(coupled=True), dict(shift=1, shift_mode="average"),
+                                  dict(shift=1, shift_mode="joint")])
+def test_every_mode_averages_its_members(opts):
+    """Eq. (12)'s three slots and eq. (11)'s translated terms merge by (atom, shift) like eq. (10)'s."""
+    g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(8, 8), window=5)
+    sample = sim.glass(vitrail.BandGeometry(camera_size=(24, 24), light_size=(12, 12), window=5), channels=3,
+                       material="heterogeneous", seed=1)
+    target = sim.glass(g, channels=3, material="heterogeneous", seed=2)
+    D = vitrail.learn_dictionary(sample.ltm, atoms=24, shift=1, epsilon=0.02, seed=0, epochs=3)
+    L = sim.patterns("gaussian", 30, light_size=g.light_size, channels=3, seed=3, independent_channels=True)
+    Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
+    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, **opts)
+    assert ens.geometry.window == (7 if opts.get("shift") else 5)
+    subsets = [[int(i) for i in s.split(",")] for s in ens.metadata["ensemble_subsets"].split(";")]
+    mean = np.mean([vitrail.recover_sparse(Y[s], L[s], g, D, **opts).decode().band() for s in subsets], axis=0)
+    np.testing.assert_allclose(ens.decode().band(), mean, rtol=1e-5, atol=1e-6 * float(mean.max()))
