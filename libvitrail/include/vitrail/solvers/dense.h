@@ -92,10 +92,20 @@ inline V loadVector(const T* p) {
   return v;
 }
 
+/// acc + x·y, fused where the target has FMA (then always, whatever the optimisation level).
+typedef double V4d __attribute__((vector_size(32)));
+inline V4d multiplyAdd(V4d acc, V4d x, V4d y) {
+#ifdef __FMA__
+  return __builtin_ia32_vfmaddpd256(x, y, acc);
+#else
+  return acc + x * y;
+#endif
+}
+
 inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t ldb, std::ptrdiff_t m, double* C,
                            std::ptrdiff_t ldc) {
   // Eight 4-wide accumulators by name (an array of 32 doubles is kept on the stack by GCC).
-  typedef double V4 __attribute__((vector_size(32)));
+  typedef V4d V4;
   const auto load = loadVector<V4, double>;
   constexpr int R = RowPanels::kRows;
   const std::ptrdiff_t depth = A.depth;
@@ -111,14 +121,14 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
       for (std::ptrdiff_t i = 0; i < depth; ++i) {
         const double* a = panel + i * R;
         const V4 bi = {b[i], b[i], b[i], b[i]};
-        c0 += bi * load(a);
-        c1 += bi * load(a + 4);
-        c2 += bi * load(a + 8);
-        c3 += bi * load(a + 12);
-        c4 += bi * load(a + 16);
-        c5 += bi * load(a + 20);
-        c6 += bi * load(a + 24);
-        c7 += bi * load(a + 28);
+        c0 = multiplyAdd(c0, bi, load(a));
+        c1 = multiplyAdd(c1, bi, load(a + 4));
+        c2 = multiplyAdd(c2, bi, load(a + 8));
+        c3 = multiplyAdd(c3, bi, load(a + 12));
+        c4 = multiplyAdd(c4, bi, load(a + 16));
+        c5 = multiplyAdd(c5, bi, load(a + 20));
+        c6 = multiplyAdd(c6, bi, load(a + 24));
+        c7 = multiplyAdd(c7, bi, load(a + 28));
       }
       double* c = C + j * ldc + r0;
       if (rowsHere == R) {
@@ -139,11 +149,12 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
 
 /// One row of `productColumns(A, b, ...)`'s result from that row of A stored contiguously
 /// (`depth` values), with the same arithmetic (the same products summed in the same order, one
-/// lane's FMA chain): the same bits, without the panels' 32-row stride.
+/// lane's chain): the same bits, without the panels' 32-row stride. Both say their fused
+/// multiply–adds explicitly where the target has them (`multiplyAdd`): left to the compiler, a
+/// vector loop is contracted at -O2 but not at -O1, and a contiguous scalar reduction is not at
+/// all (GCC vectorises its products and adds them in order).
 inline double productRow(const double* row, std::ptrdiff_t depth, const double* b) {
   double acc = 0.0;
-  // productColumns' vector code is contracted to FMAs where the target has them; a contiguous
-  // scalar loop is not (GCC vectorises its products and adds them in order), so say it.
 #ifdef __FMA__
   for (std::ptrdiff_t i = 0; i < depth; ++i) acc = __builtin_fma(b[i], row[i], acc);
 #else
