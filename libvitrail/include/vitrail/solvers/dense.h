@@ -15,6 +15,10 @@
 
 #include "vitrail/solvers/cholesky_update.h"
 
+#ifdef __FMA__
+#include <immintrin.h>
+#endif
+
 namespace vitrail::dense {
 
 /// Cholesky factorisation \f$ A = L L^\top \f$ in place (lower triangle of a column-major k×k
@@ -92,20 +96,20 @@ inline V loadVector(const T* p) {
   return v;
 }
 
-/// acc + x·y, fused where the target has FMA (then always, whatever the optimisation level).
-typedef double V4d __attribute__((vector_size(32)));
-inline V4d multiplyAdd(V4d acc, V4d x, V4d y) {
+// acc += x·y on 4-double vectors, fused where the target has FMA (then always, whatever the
+// optimisation level or compiler); a macro, as a function taking AVX vectors by value changes the
+// ABI of non-AVX builds (-Wpsabi).
 #ifdef __FMA__
-  return __builtin_ia32_vfmaddpd256(x, y, acc);
+#define VITRAIL_MULTIPLY_ADD(acc, x, y) \
+  (acc) = (decltype(acc))_mm256_fmadd_pd((__m256d)(x), (__m256d)(y), (__m256d)(acc))
 #else
-  return acc + x * y;
+#define VITRAIL_MULTIPLY_ADD(acc, x, y) (acc) += (x) * (y)
 #endif
-}
 
 inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t ldb, std::ptrdiff_t m, double* C,
                            std::ptrdiff_t ldc) {
   // Eight 4-wide accumulators by name (an array of 32 doubles is kept on the stack by GCC).
-  typedef V4d V4;
+  typedef double V4 __attribute__((vector_size(32)));
   const auto load = loadVector<V4, double>;
   constexpr int R = RowPanels::kRows;
   const std::ptrdiff_t depth = A.depth;
@@ -121,14 +125,14 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
       for (std::ptrdiff_t i = 0; i < depth; ++i) {
         const double* a = panel + i * R;
         const V4 bi = {b[i], b[i], b[i], b[i]};
-        c0 = multiplyAdd(c0, bi, load(a));
-        c1 = multiplyAdd(c1, bi, load(a + 4));
-        c2 = multiplyAdd(c2, bi, load(a + 8));
-        c3 = multiplyAdd(c3, bi, load(a + 12));
-        c4 = multiplyAdd(c4, bi, load(a + 16));
-        c5 = multiplyAdd(c5, bi, load(a + 20));
-        c6 = multiplyAdd(c6, bi, load(a + 24));
-        c7 = multiplyAdd(c7, bi, load(a + 28));
+        VITRAIL_MULTIPLY_ADD(c0, bi, load(a));
+        VITRAIL_MULTIPLY_ADD(c1, bi, load(a + 4));
+        VITRAIL_MULTIPLY_ADD(c2, bi, load(a + 8));
+        VITRAIL_MULTIPLY_ADD(c3, bi, load(a + 12));
+        VITRAIL_MULTIPLY_ADD(c4, bi, load(a + 16));
+        VITRAIL_MULTIPLY_ADD(c5, bi, load(a + 20));
+        VITRAIL_MULTIPLY_ADD(c6, bi, load(a + 24));
+        VITRAIL_MULTIPLY_ADD(c7, bi, load(a + 28));
       }
       double* c = C + j * ldc + r0;
       if (rowsHere == R) {
@@ -150,7 +154,7 @@ inline void productColumns(const RowPanels& A, const double* B, std::ptrdiff_t l
 /// One row of `productColumns(A, b, ...)`'s result from that row of A stored contiguously
 /// (`depth` values), with the same arithmetic (the same products summed in the same order, one
 /// lane's chain): the same bits, without the panels' 32-row stride. Both say their fused
-/// multiply–adds explicitly where the target has them (`multiplyAdd`): left to the compiler, a
+/// multiply–adds explicitly where the target has them (`VITRAIL_MULTIPLY_ADD`): left to the compiler, a
 /// vector loop is contracted at -O2 but not at -O1, and a contiguous scalar reduction is not at
 /// all (GCC vectorises its products and adds them in order).
 inline double productRow(const double* row, std::ptrdiff_t depth, const double* b) {
