@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <optional>
 #include <random>
 #include <string>
 #include <tuple>
@@ -60,66 +61,105 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   checkAcquisition(Y, L, g, "recover_sparse");
   const std::vector<std::vector<int>> subsets = ensembleSubsets(Y.count, opt);
   const int M = opt.members;
-  std::vector<Ltm> members;
-  members.reserve(std::size_t(M));
+  // Each member is merged as soon as it is solved and then released: memory holds the union of
+  // the codes so far and one member, not M LTMs. Per row, the terms sorted by (shift, atom), each
+  // with the sum of its weights over the members so far.
+  struct Sum {
+    CodeTerm term;
+    double weight;
+  };
+  const auto before = [](const CodeTerm& a, const CodeTerm& b) {
+    return std::make_tuple(a.dy, a.dx, a.atom) < std::make_tuple(b.dy, b.dx, b.atom);
+  };
+  std::vector<std::vector<Sum>> sums;
+  std::vector<Metadata> metas;
+  std::vector<CodeTerm> row;
+  std::vector<Sum> merged;
+  std::optional<Ltm> shape;  // the first member, emptied of codes: geometry, channels, atoms, coupling
   for (int m = 0; m < M; ++m) {
     SparseRecoveryOptions o = sparse;
     if (sparse.progress) o.progress = [&, m](double f) { return sparse.progress((m + f) / M); };
     const ImageStack Ym = framesOf(Y, subsets[std::size_t(m)]), Lm = framesOf(L, subsets[std::size_t(m)]);
-    members.push_back(recoverSparse(Ym.view(), Lm.view(), g, dict, o));
+    const Ltm member = recoverSparse(Ym.view(), Lm.view(), g, dict, o);
+    const std::size_t rows = member.rowStarts().size() - 1;
+    if (m == 0) {
+      sums.resize(rows);
+      shape = Ltm::fromCodes(member.geometry(), member.channels(), member.atomSet(),
+                             std::vector<std::uint64_t>(rows + 1, 0), {}, member.coupling());
+    }
+    metas.push_back(member.metadata());
+    for (std::size_t r = 0; r < rows; ++r) {
+      row.assign(member.termsBegin(r), member.termsEnd(r));
+      std::sort(row.begin(), row.end(), before);
+      std::vector<Sum>& acc = sums[r];
+      merged.clear();
+      // Two sorted lists merged; equal (shift, atom) summed (also within one member's row).
+      const auto push = [&](const CodeTerm& t, double w) {
+        if (!merged.empty() && !before(merged.back().term, t) && !before(t, merged.back().term))
+          merged.back().weight += w;
+        else
+          merged.push_back(Sum{t, w});
+      };
+      std::size_t i = 0, j = 0;
+      while (i < acc.size() || j < row.size()) {
+        if (j == row.size() || (i < acc.size() && !before(row[j], acc[i].term)))
+          push(acc[i].term, acc[i].weight), ++i;
+        else
+          push(row[j], row[j].weight), ++j;
+      }
+      acc.assign(merged.begin(), merged.end());
+    }
   }
 
-  // Row by row: the members' terms, equal (atom, shift) merged, each weight the members' mean.
-  const Ltm& first = members.front();
-  const std::size_t rows = first.rowStarts().size() - 1;
+  // Each weight the members' mean (a term a member lacks counts as its zero).
+  const std::size_t rows = sums.size();
   std::vector<std::uint64_t> rowStart(rows + 1, 0);
-  std::vector<CodeTerm> terms, row;
-  const auto key = [](const CodeTerm& t) { return std::make_tuple(t.dy, t.dx, t.atom); };
+  std::vector<CodeTerm> terms;
   for (std::size_t r = 0; r < rows; ++r) {
-    row.clear();
-    for (const Ltm& ltm : members) row.insert(row.end(), ltm.termsBegin(r), ltm.termsEnd(r));
-    std::sort(row.begin(), row.end(), [&](const CodeTerm& a, const CodeTerm& b) { return key(a) < key(b); });
-    for (std::size_t i = 0; i < row.size();) {
-      double sum = 0;
-      std::size_t j = i;
-      for (; j < row.size() && key(row[j]) == key(row[i]); ++j) sum += row[j].weight;
-      CodeTerm t = row[i];
-      t.weight = float(sum / M);
+    for (const Sum& s : sums[r]) {
+      CodeTerm t = s.term;
+      t.weight = float(s.weight / M);
       if (t.weight > 0) terms.push_back(t);
-      i = j;
     }
+    std::vector<Sum>().swap(sums[r]);
     rowStart[r + 1] = terms.size();
   }
-  Ltm out = Ltm::fromCodes(first.geometry(), first.channels(), first.atomSet(), std::move(rowStart),
-                           std::move(terms), first.coupling());
+  Ltm out = Ltm::fromCodes(shape->geometry(), shape->channels(), shape->atomSet(), std::move(rowStart),
+                           std::move(terms), shape->coupling());
 
   Metadata& md = out.metadata();
-  md = first.metadata();
+  md = metas.front();
+  // Figures every member reports, of the same type (a key one lacks is left as the first's).
+  const auto each = [&](const char* k, auto&& f) {
+    for (const Metadata& mm : metas) {
+      auto it = mm.find(k);
+      if (it != mm.end() && it->second.index() == md[k].index()) f(it->second);
+    }
+  };
   for (const char* k : kSummed) {
-    if (!md.count(k)) continue;
+    if (!md.count(k) || !std::holds_alternative<std::int64_t>(md[k])) continue;
     std::int64_t total = 0;
-    for (const Ltm& ltm : members) total += std::get<std::int64_t>(ltm.metadata().at(k));
+    each(k, [&](const MetaValue& v) { total += std::get<std::int64_t>(v); });
     md[k] = total;
   }
   for (const char* k : kWorst) {
     if (!md.count(k)) continue;
-    for (const Ltm& ltm : members) {
-      const MetaValue& v = ltm.metadata().at(k);
+    each(k, [&](const MetaValue& v) {
       if (std::holds_alternative<double>(v)) md[k] = std::max(std::get<double>(md[k]), std::get<double>(v));
       if (std::holds_alternative<std::int64_t>(v))
         md[k] = std::max(std::get<std::int64_t>(md[k]), std::get<std::int64_t>(v));
-    }
+    });
   }
-  if (md.count("min_uniform_light_seen"))
-    for (const Ltm& ltm : members)
-      md["min_uniform_light_seen"] = std::min(std::get<double>(md["min_uniform_light_seen"]),
-                                              std::get<double>(ltm.metadata().at("min_uniform_light_seen")));
+  if (md.count("min_uniform_light_seen") && std::holds_alternative<double>(md["min_uniform_light_seen"]))
+    each("min_uniform_light_seen", [&](const MetaValue& v) {
+      md["min_uniform_light_seen"] = std::min(std::get<double>(md["min_uniform_light_seen"]), std::get<double>(v));
+    });
   // Warnings: every member's, once each.
   md.erase("warning");
   std::vector<std::string> seen;
-  for (const Ltm& ltm : members) {
-    auto it = ltm.metadata().find("warning");
-    if (it == ltm.metadata().end()) continue;
+  for (const Metadata& mm : metas) {
+    auto it = mm.find("warning");
+    if (it == mm.end() || !std::holds_alternative<std::string>(it->second)) continue;
     const std::string& text = std::get<std::string>(it->second);
     for (std::size_t a = 0; a <= text.size();) {
       const std::size_t b = std::min(text.find('\n', a), text.size());
