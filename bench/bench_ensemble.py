@@ -72,7 +72,7 @@ def main(argv=None):
         Y = sim.observe(truth.ltm, L, noise=0.01, seed=6)
         eq7 = vitrail.recover_banded(Y, L, g, threads=T)
         t0 = time.perf_counter()
-        one = vitrail.recover_sparse(Y, L, g, D, threads=T)
+        one = vitrail.recover_sparse(Y, L, g, D, threads=T, ensemble=0)
         t_one = time.perf_counter() - t0
         row = dict(P=P, eq7_flood_db=psnr(y_flood, eq7.relight(flood)), one_snr_db=snr(band, one.decode().band()),
                    one_flood_db=psnr(y_flood, one.relight(flood)), one_s=t_one, one_terms=one.metadata["mean_terms"],

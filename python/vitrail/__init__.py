@@ -133,7 +133,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
                    threads: int = 0, tolerance: float = 1e-8, warm_start: bool = True,
                    working_set: bool = True, prune: bool = True, prune_significance: float = 8.0,
                    prune_max_rss_increase: float = 1.0, max_terms: int = 0,
-                   weight_bits: int | str = "auto", saturation="auto", ensemble: int = 0,
+                   weight_bits: int | str = "auto", saturation="auto", ensemble: int | str = "auto",
                    ensemble_fraction: float = 0.9, ensemble_seed: int = 0, progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
@@ -196,14 +196,15 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         solver's full codes.
     saturation : "auto", float or None
         Clipped observations left out of their fit, as :func:`recover_banded`.
-    ensemble : int
-        0 (default): one recovery. N >= 1: the mean of N recoveries, each from its own random
-        ``ensemble_fraction`` of the frames (drawn from ``ensemble_seed``; the subsets are in
-        ``metadata["ensemble_subsets"]``), merged into one coded LTM (the union of the members'
-        terms, weights averaged). For few controlled patterns (P well below window²), where one
-        solve's sparse optimum is picked among many by the noise; from P ≈ window²/2 a floodlight
-        relit loses. N times the cost. Measured in ``docs/decisions.md``, "Bagging eq. (10) over
-        frame subsets" (``bench/bench_ensemble.py``).
+    ensemble : "auto", int
+        N >= 1: the mean of N recoveries, each from its own random ``ensemble_fraction`` of the
+        frames (drawn from ``ensemble_seed``; the subsets are in ``metadata["ensemble_subsets"]``),
+        merged into one coded LTM (the union of the members' terms, weights averaged). For few
+        patterns (P well below window²), where one solve's sparse optimum is picked among many by
+        the noise; from P ≈ window²/2 a floodlight relit loses. N times the cost. 0: one
+        recovery. "auto" (default): 16 members when 3 P < window² (the dictionary's window;
+        ``metadata["ensemble_rule"]`` then says so), else one recovery. Measured in
+        ``docs/decisions.md``, "Bagging eq. (10) over frame subsets" (``bench/bench_ensemble.py``).
 
     Returns
     -------

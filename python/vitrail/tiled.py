@@ -46,7 +46,9 @@ def recover_tiled(observations, illuminations, geometry, output, *, method: str 
         Those of ``recover_banded`` (tolerance, warm_start, saturation) or ``recover_sparse``
         (mu, shift, shift_mode, coupled, mu_scale, tolerance, warm_start, saturation, prune,
         prune_significance, prune_max_rss_increase, max_terms, weight_bits). ``saturation="auto"``
-        looks for the clip in each tile's observations.
+        looks for the clip in each tile's observations. Each tile is one recovery: no
+        ``ensemble`` (with few patterns, 3 P < window², ``recover_sparse``'s default averages 16
+        in memory; pass it ``ensemble=0`` for the tiled result).
 
     Returns
     -------

@@ -141,6 +141,9 @@ def test_learn_then_sparse_recovery_from_manifest(capsys, acquisition, tmp_path)
     code, _, err = run(capsys, "recover", "--manifest", acquisition / "manifest.json", "--dictionary", d,
                        "--ensemble", 2, "--tile", 8, "--out", tmp_path / "et.exr")
     assert code == 2 and "--ensemble runs in memory" in err and not (tmp_path / "et.exr").exists()
+    code, _, err = run(capsys, "recover", "--manifest", acquisition / "manifest.json", "--dictionary", d,
+                       "--ensemble", "some", "--out", tmp_path / "eb.exr")
+    assert code == 2 and "--ensemble" in err and "'some'" in err and not (tmp_path / "eb.exr").exists()
 
 
 def test_bad_shape_names_the_file(capsys, acquisition, tmp_path):

@@ -121,6 +121,7 @@ def test_pruning_in_the_solves_equals_prune_codes_on_the_data(case, opts):
     if "frames" in opts:  # fewer frames than support cells: auto solves the centre window alone,
         n = opts.pop("frames")  # inside the enlarged output window
         L, Y = L[:n], Y[:n]
+        opts["ensemble"] = 0  # one recovery (3 P < nu would average 16 by default): pruning is per solve
     if opts.get("coupled"):
         L = np.repeat(L, 3, axis=3) * np.array([1.0, 0.8, 0.6], np.float32)
         band = target.ltm.band()[:, :, :, None] * np.array([0.3, 0.5, 0.2], np.float32)[None, None, None, :, None, None]

@@ -36,7 +36,7 @@ def test_the_ensemble_is_the_mean_of_its_members(case):
     members = []
     for s in subsets:
         assert len(s) == 7 and s == sorted(set(s)) and 0 <= s[0] and s[-1] < 10
-        members.append(vitrail.recover_sparse(Y[s], L[s], g, D))
+        members.append(vitrail.recover_sparse(Y[s], L[s], g, D, ensemble=0))
     mean = np.mean([m.decode().band() for m in members], axis=0)
     np.testing.assert_allclose(ens.decode().band(), mean, rtol=1e-5, atol=1e-7 * float(mean.max()))
     assert md["solves"] == sum(m.metadata["solves"] for m in members)
@@ -67,10 +67,28 @@ def test_the_seed_decides_the_subsets(case):
     np.testing.assert_array_equal(a.codes()["weight"], b.codes()["weight"])
 
 
+def test_auto_averages_16_members_below_a_third_of_the_window_only(case):
+    """ensemble="auto" (the default): with 3 P < window² the same LTM as ensemble=16, else one recovery."""
+    g, D, L, Y = case  # P = 10, window 5: 30 >= 25, one recovery
+    one, auto = vitrail.recover_sparse(Y, L, g, D, ensemble=0), vitrail.recover_sparse(Y, L, g, D)
+    assert "ensemble_members" not in auto.metadata and "ensemble_rule" not in auto.metadata
+    for key in ("row_start", "atom", "weight"):
+        assert np.array_equal(auto.codes()[key], one.codes()[key]), key
+    few_Y, few_L = Y[:8], L[:8]  # 24 < 25: 16 members
+    auto = vitrail.recover_sparse(few_Y, few_L, g, D)
+    ens = vitrail.recover_sparse(few_Y, few_L, g, D, ensemble=16)
+    assert auto.metadata["ensemble_members"] == 16 and auto.metadata["ensemble_rule"].startswith("auto")
+    assert auto.metadata["ensemble_subsets"] == ens.metadata["ensemble_subsets"]
+    assert np.array_equal(auto.decode().band(), ens.decode().band())
+
+
 def test_bad_ensemble_arguments_are_named(case):
     g, D, L, Y = case
     with pytest.raises(ValueError, match="ensemble must be >= 0"):
         vitrail.recover_sparse(Y, L, g, D, ensemble=-1)
+    for bad in ("many", True, 2.5):
+        with pytest.raises(ValueError, match="ensemble must be 'auto' or a member count"):
+            vitrail.recover_sparse(Y, L, g, D, ensemble=bad)
     for f in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="ensemble_fraction must be in"):
             vitrail.recover_sparse(Y, L, g, D, ensemble=2, ensemble_fraction=f)
@@ -87,7 +105,8 @@ def test_progress_runs_once_over_all_members_and_cancels(case):
 
 def test_few_patterns_gain_on_average_over_four_windows():
     """12 Gaussian patterns of 81 cells, four held-out windows and dictionaries: the measured
-    regime where bagging helps (+1.6 dB mean SNR of T when this test was written, worst +0.0)."""
+    regime where bagging helps (+1.6 dB mean SNR of T when this test was written, worst +0.0),
+    and where the default (ensemble="auto") turns it on."""
     g = vitrail.BandGeometry(camera_size=(32, 32), light_size=(32, 32), window=9)
     gains = []
     for seed in range(4):
@@ -98,9 +117,10 @@ def test_few_patterns_gain_on_average_over_four_windows():
         L = sim.patterns("gaussian", 12, light_size=g.light_size, seed=30 + seed)
         Y = sim.observe(target.ltm, L, noise=0.01, seed=40 + seed)
         T = target.ltm.band()
-        one = snr(T, vitrail.recover_sparse(Y, L, g, D).decode().band())
-        ens = snr(T, vitrail.recover_sparse(Y, L, g, D, ensemble=16).decode().band())
-        gains.append(ens - one)
+        one = snr(T, vitrail.recover_sparse(Y, L, g, D, ensemble=0).decode().band())
+        auto = vitrail.recover_sparse(Y, L, g, D)  # 3 P < 81: the default averages 16 members
+        assert auto.metadata["ensemble_members"] == 16 and auto.metadata["ensemble_rule"].startswith("auto")
+        gains.append(snr(T, auto.decode().band()) - one)
     assert np.mean(gains) >= 1.0 and min(gains) >= -0.5, gains
 
 
@@ -118,5 +138,5 @@ def test_every_mode_averages_its_members(opts):
     ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, **opts)
     assert ens.geometry.window == (7 if opts.get("shift") else 5)
     subsets = [[int(i) for i in s.split(",")] for s in ens.metadata["ensemble_subsets"].split(";")]
-    mean = np.mean([vitrail.recover_sparse(Y[s], L[s], g, D, **opts).decode().band() for s in subsets], axis=0)
+    mean = np.mean([vitrail.recover_sparse(Y[s], L[s], g, D, ensemble=0, **opts).decode().band() for s in subsets], axis=0)
     np.testing.assert_allclose(ens.decode().band(), mean, rtol=1e-5, atol=1e-6 * float(mean.max()))

@@ -40,7 +40,7 @@ void bindRecoverySparse(py::module_& m) {
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
                              int threads, double tolerance, bool warmStart, bool workingSet, bool prune, double pruneSignificance,
                              double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object saturation,
-                             int ensemble, double ensembleFraction, std::uint64_t ensembleSeed, py::object progress) {
+                             py::object ensembleArg, double ensembleFraction, std::uint64_t ensembleSeed, py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -62,13 +62,21 @@ void bindRecoverySparse(py::module_& m) {
         opt.saturation = parseSaturation(saturation, "recover_sparse");
         PyProgress cb(progress);
         opt.progress = cb.get();
+        const bool automatic = py::isinstance<py::str>(ensembleArg) && ensembleArg.cast<std::string>() == "auto";
+        if (!automatic && !(py::isinstance<py::int_>(ensembleArg) && !py::isinstance<py::bool_>(ensembleArg)))
+          throw py::value_error("recover_sparse: ensemble must be 'auto' or a member count >= 0 (0: one recovery), got " +
+                                py::repr(ensembleArg).cast<std::string>());
+        const int ensemble = automatic ? autoEnsembleMembers(yv.count, dict.window() * dict.window())
+                                       : ensembleArg.cast<int>();
         if (ensemble < 0) throw py::value_error("recover_sparse: ensemble must be >= 0 (0: one recovery), got " + std::to_string(ensemble));
         if (ensemble == 0) return runWithProgress(cb, [&] { return recoverSparse(yv, lv, g, dict, opt); });
         EnsembleOptions eo;
         eo.members = ensemble;
         eo.fraction = ensembleFraction;
         eo.seed = ensembleSeed;
-        return runWithProgress(cb, [&] { return recoverSparseEnsemble(yv, lv, g, dict, opt, eo); });
+        Ltm out = runWithProgress(cb, [&] { return recoverSparseEnsemble(yv, lv, g, dict, opt, eo); });
+        if (automatic) out.metadata()["ensemble_rule"] = std::string("auto: 3 P < nu");
+        return out;
       },
       py::arg("Y"), py::arg("L"), py::arg("geometry"), py::arg("dictionary"), py::arg("mu") = "auto",
       py::arg("shift") = SparseRecoveryOptions{}.shift, py::kw_only(),
@@ -80,7 +88,7 @@ void bindRecoverySparse(py::module_& m) {
       py::arg("prune_significance") = CodePruningOptions{}.significance,
       py::arg("prune_max_rss_increase") = CodePruningOptions{}.maxRssIncrease,
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
-      py::arg("saturation") = "auto", py::arg("ensemble") = 0,
+      py::arg("saturation") = "auto", py::arg("ensemble") = "auto",
       py::arg("ensemble_fraction") = EnsembleOptions{}.fraction, py::arg("ensemble_seed") = EnsembleOptions{}.seed,
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
@@ -93,8 +101,9 @@ working_set (default on): each solve on the atoms the neighbouring codes use, ch
 whole dictionary and re-solved with any violating atom (the same certified optimum, faster at large K).
 prune (default on): compact codes, each row pruned by backward elimination on the same data and refit
 (see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).
-ensemble (default 0: off): the mean of that many recoveries, each from a random ensemble_fraction of
-the frames (drawn from ensemble_seed; recovery/ensemble.h) - for few controlled patterns.)doc");
+ensemble: N >= 1, the mean of N recoveries, each from a random ensemble_fraction of the frames (drawn
+from ensemble_seed; recovery/ensemble.h); 0, one recovery; 'auto' (default), 16 members when
+3 P < window^2 (few patterns), else one recovery.)doc");
 }
 
 }  // namespace vitrail::python

@@ -14,6 +14,10 @@
 
 namespace vitrail {
 
+int autoEnsembleMembers(int frames, int windowCells) {
+  return 3 * std::int64_t(frames) < std::int64_t(windowCells) ? EnsembleOptions{}.members : 0;
+}
+
 std::vector<std::vector<int>> ensembleSubsets(int frames, const EnsembleOptions& opt) {
   require(opt.members >= 1, "recover_sparse: ensemble needs at least 1 member, got ", opt.members);
   require(opt.fraction > 0 && opt.fraction <= 1, "recover_sparse: ensemble_fraction must be in (0, 1], got ",

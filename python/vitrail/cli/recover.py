@@ -90,11 +90,19 @@ def add_parser(subparsers) -> None:
                          "material's support cells (default: auto)")
     sp.add_argument("--coupled", action="store_true",
                     help="eq. (12): three codes per output channel over the stacked RGB window")
-    sp.add_argument("--ensemble", type=nonneg_int, metavar="N", default=0,
+    sp.add_argument("--ensemble", type=_ensemble_arg, metavar="N|auto",
                     help="average N recoveries, each from a random 90%% of the frames (bagging: for few "
-                         "controlled patterns; N times the cost; in memory only, not with --tile) (default: 0, off)")
+                         "patterns; N times the cost; in memory only, not with --tile); 0: one recovery "
+                         "(default: auto, 16 when 3P < window^2 in memory, one recovery a tile with --tile)")
     add_common(p)
     p.set_defaults(func=run, parser=p)
+
+
+def _ensemble_arg(text: str):
+    """--ensemble: 'auto' or a member count >= 0."""
+    if text == "auto":
+        return text
+    return nonneg_int(text)
 
 
 def _parse_mu(text: Optional[str]):
@@ -132,9 +140,9 @@ def run(args) -> int:
                 parser.error(f"{flag} needs --dictionary (sparse recovery, eqs. 10-12)")
         if args.coupled:
             parser.error("--coupled needs --dictionary (eq. 12)")
-        if args.ensemble:
+        if args.ensemble is not None:
             parser.error("--ensemble needs --dictionary (sparse recovery, eqs. 10-12)")
-    if args.ensemble and (args.tile or args.scheduler):
+    if args.ensemble not in (None, 0, "auto") and (args.tile or args.scheduler):
         parser.error("--ensemble runs in memory: drop --tile/--scheduler (tiled recovery has no ensemble)")
     mu = _parse_mu(args.mu) if args.dictionary else None
     if not args.out.lower().endswith(".exr"):
@@ -325,7 +333,8 @@ def _recovery_options(args, D, mu) -> dict:
     return dict(mu=None if mu == "unbounded" else mu, shift=1 if args.shift is None else args.shift,
                 shift_mode=args.shift_mode or "auto", coupled=args.coupled,
                 mu_scale=1.0 if args.mu_scale is None else args.mu_scale, saturation=saturation,
-                **(dict(ensemble=args.ensemble) if args.ensemble else {}))
+                **(dict(ensemble=args.ensemble) if args.ensemble not in (None, "auto") and not args.tile
+                   and not args.scheduler else {}))
 
 
 def _recover_in_memory(inputs: _Inputs, g, D, options: dict, args):

@@ -10,10 +10,11 @@
 /// as an estimate of T: its codes are the union of the members' terms, each weight the mean of the
 /// members' (an exact representation of the averaged T, with more terms a row than one member's).
 ///
-/// When: with few controlled patterns (P well below ν), where every case measured gained; from
-/// P ≈ ν/2 a floodlight relit loses about a decibel. Figures (they go stale here, so they live
+/// When: with few patterns (P well below ν), where the SNR of T gained in every case measured (a
+/// floodlight relit mostly gained too); from P ≈ ν/2 a floodlight relit loses about a decibel. Figures (they go stale here, so they live
 /// there): docs/decisions.md, "Bagging eq. (10) over frame subsets", from `bench/bench_ensemble.py`.
-/// It costs M recoveries of round(fraction · P) frames each. Off by default.
+/// It costs M recoveries of round(fraction · P) frames each. `recover_sparse`'s default
+/// (`ensemble = "auto"`, `autoEnsembleMembers`) turns it on below P = ν/3 only.
 #pragma once
 
 #include <cstdint>
@@ -29,6 +30,11 @@ struct EnsembleOptions {
   double fraction = 0.9;    ///< share of the frames each member keeps (rounded; at least one frame)
   std::uint64_t seed = 0;   ///< the subsets are drawn from this seed (the same seed, the same LTM)
 };
+
+/// The members `ensemble = "auto"` averages for P frames and a dictionary window of ν = w_d² cells:
+/// `EnsembleOptions{}.members` when 3P < ν (few patterns: the SNR of T gained in every case
+/// measured), else 0 (one recovery; from P ≈ ν/2 a floodlight relit loses).
+int autoEnsembleMembers(int frames, int windowCells);
 
 /// The frame subsets `recoverSparseEnsemble` solves, ascending indices into the P frames: member m
 /// keeps round(fraction · P) frames (at least 1) drawn without replacement from `seed`.
