@@ -75,30 +75,26 @@ float clippedDot(const float* weights, const PaddedLight& planes, int lc, int u0
 int lightChannel(const PaddedLight& planes, int S, int c, int s) { return planes.channels == 1 ? 0 : (S == 1 ? c : s); }
 
 #ifdef VITRAIL_HAVE_F16C
-// One row's Σ_t weight_t (atom_t · window) over its unshifted terms. Each term's dot is its own
-// short FMA chain (consecutive terms overlap in the core; only the weighted sum is carried), the
-// window's first 8 vectors held in registers for all of them, the rest read from L1. Atoms are
-// n = 8 (NV − 1) + r floats with r < 8 when Partial (their last vector loaded under `lastMask`),
-// else 8 NV; the window has NV·8 floats, zero tail.
-template <int NV, bool Partial>
+// One row's Σ_t weight_t (atom_t · window) over its unshifted terms. Atoms come from a copy padded
+// to NV whole vectors (zero tail, 32-byte aligned: no masked or line-splitting loads); the window's
+// first 8 vectors are held in registers for every term, the rest read from L1. Each term's dot runs
+// on four accumulators (chains of NV/4 FMAs: a term costs its loads, not its latency) and
+// consecutive terms overlap in the core; only the weighted sum is carried.
+template <int NV>
 __attribute__((always_inline)) inline float weightedAtomDot(const CodeTerm* e, const CodeTerm* end, const float* window,
-                                                            const float* atoms, int nud, __m256i lastMask) {
-  constexpr int full = Partial ? NV - 1 : NV, held = NV < 8 ? NV : 8;
+                                                            const float* atoms) {
+  constexpr int held = NV < 8 ? NV : 8;
   __m256 win[held];
 #pragma GCC unroll 16
   for (int i = 0; i < held; ++i) win[i] = _mm256_loadu_ps(window + 8 * i);
   const auto windowVector = [&](int i) { return i < held ? win[i] : _mm256_loadu_ps(window + 8 * i); };
   __m256 lanes = _mm256_setzero_ps();
   for (; e != end; ++e) {
-    const float* a = atoms + std::size_t(e->atom) * nud;
-    __m256 d0 = _mm256_setzero_ps(), d1 = d0;
+    const float* a = atoms + std::size_t(e->atom) * (8 * NV);
+    __m256 d[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
 #pragma GCC unroll 16
-    for (int i = 0; i < full; ++i) {
-      if (i % 2) d1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i), windowVector(i), d1);
-      else d0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8 * i), windowVector(i), d0);
-    }
-    if constexpr (Partial) d1 = _mm256_fmadd_ps(_mm256_maskload_ps(a + 8 * full, lastMask), windowVector(full), d1);
-    lanes = _mm256_fmadd_ps(_mm256_set1_ps(e->weight), _mm256_add_ps(d0, d1), lanes);
+    for (int i = 0; i < NV; ++i) d[i % 4] = _mm256_fmadd_ps(_mm256_load_ps(a + 8 * i), windowVector(i), d[i % 4]);
+    lanes = _mm256_fmadd_ps(_mm256_set1_ps(e->weight), _mm256_add_ps(_mm256_add_ps(d[0], d[1]), _mm256_add_ps(d[2], d[3])), lanes);
   }
   return kernels::hsum(lanes);
 }
@@ -133,8 +129,8 @@ void codedPixel(const Ltm& ltm, const PaddedLight& planes, int x, int y, Anchor 
 
 // Camera row y of a coded LTM. NV > 0: unshifted atoms of NV·8 floats at most, the window in
 // registers; NV = 0: any shift.
-template <int NV, bool Partial>
-void codedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
+template <int NV>
+void codedRow(const Ltm& ltm, const float* padded, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
   const BandGeometry& g = ltm.geometry();
   const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
   g.anchorRow(y, 0, Wc, scratch.anchors.data());
@@ -142,9 +138,7 @@ void codedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scra
   int x = 0;
 #ifdef VITRAIL_HAVE_F16C
   if constexpr (NV > 0) {
-    const AtomSet& atoms = ltm.atoms();
-    const int nud = atoms.window * atoms.window, C = ltm.channels(), S = ltm.slots();
-    const __m256i lastMask = kernels::firstLanes(nud - 8 * (NV - 1));
+    const int C = ltm.channels(), S = ltm.slots();
     for (; x < Wc; ++x) {
       const Anchor a = scratch.anchors[std::size_t(x)];
       if (!inside(a)) {
@@ -157,19 +151,19 @@ void codedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scra
         float acc = 0.f;
         for (int s = 0; s < S; ++s) {
           const std::size_t r = ltm.rowIndex(x, y, c, s);
-          acc += weightedAtomDot<NV, Partial>(ltm.termsBegin(r), ltm.termsEnd(r),
-                                              scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key),
-                                              atoms.atoms.data(), nud, lastMask);
+          acc += weightedAtomDot<NV>(ltm.termsBegin(r), ltm.termsEnd(r),
+                                     scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key), padded);
         }
         dst[c] = acc;
       }
     }
   }
 #endif
+  (void)padded;
   for (; x < Wc; ++x) codedPixel(ltm, planes, x, y, scratch.anchors[std::size_t(x)], scratch.windows, out.pixel(y, x));
 }
 
-using CodedRowFn = void (*)(const Ltm&, const PaddedLight&, int, RowScratch&, ImageView);
+using CodedRowFn = void (*)(const Ltm&, const float*, const PaddedLight&, int, RowScratch&, ImageView);
 
 // The coded row kernel for this LTM: the window in registers when atoms are unshifted and their
 // window fits 12 vectors (w_d ≤ 9), the general one otherwise.
@@ -177,10 +171,9 @@ CodedRowFn codedRowKernel(const Ltm& ltm) {
 #ifdef VITRAIL_HAVE_F16C
   const int nud = ltm.atoms().window * ltm.atoms().window;
   if (ltm.atomOffset() == 0) {
-    const bool partial = nud % 8 != 0;
     switch ((nud + 7) / 8) {
 #define VITRAIL_CODED_ROW(NV) \
-  case NV: return partial ? &codedRow<NV, true> : &codedRow<NV, false>;
+  case NV: return &codedRow<NV>;
       VITRAIL_CODED_ROW(1) VITRAIL_CODED_ROW(2) VITRAIL_CODED_ROW(3) VITRAIL_CODED_ROW(4) VITRAIL_CODED_ROW(5)
       VITRAIL_CODED_ROW(6) VITRAIL_CODED_ROW(7) VITRAIL_CODED_ROW(8) VITRAIL_CODED_ROW(9) VITRAIL_CODED_ROW(10)
       VITRAIL_CODED_ROW(11) VITRAIL_CODED_ROW(12)
@@ -190,7 +183,7 @@ CodedRowFn codedRowKernel(const Ltm& ltm) {
   }
 #endif
   (void)ltm;
-  return &codedRow<0, false>;
+  return &codedRow<0>;
 }
 
 // Banded rows of camera row y: each row's w² weights against its gathered window.
@@ -217,6 +210,28 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
     }
   }
 }
+
+// The atoms copied to whole 8-float vectors each (zero tail), 64-byte aligned: the coded row
+// kernel's loads are aligned and need no mask. K w_d² floats, copied once a frame.
+class PaddedAtoms {
+ public:
+  explicit PaddedAtoms(const AtomSet& atoms)
+      : stride_((atoms.window * atoms.window + 7) / 8 * 8), data_(std::size_t(atoms.count) * stride_ + 16, 0.f) {
+    const int nud = atoms.window * atoms.window;
+    float* base = data();
+    for (int k = 0; k < atoms.count; ++k) std::copy_n(atoms.atom(k), nud, base + std::size_t(k) * stride_);
+  }
+  const float* data() const { return alignedStart(data_.data()); }
+  float* data() { return alignedStart(data_.data()); }
+
+ private:
+  template <class T>
+  static T* alignedStart(T* p) {
+    return reinterpret_cast<T*>((reinterpret_cast<std::uintptr_t>(p) + 63) & ~std::uintptr_t(63));
+  }
+  int stride_;
+  std::vector<float> data_;
+};
 
 // Camera rows in blocks of 8 a task: the rows over one light row run on one thread and reuse its windows.
 template <class Body>
@@ -250,7 +265,8 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
     const int slots = o > 0 ? (2 * o + 1) * (2 * o + 1) : g.light().width;
     std::vector<RowScratch> scratch = scratchPerThread(planes, ltm.atoms().window, slots, Wc, threads);
     const CodedRowFn row = codedRowKernel(ltm);
-    forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, planes, y, scratch[std::size_t(tid)], out); });
+    const PaddedAtoms padded(ltm.atoms());
+    forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, padded.data(), planes, y, scratch[std::size_t(tid)], out); });
     return;
   }
   std::vector<RowScratch> scratch = scratchPerThread(planes, g.window(), g.light().width, Wc, threads);
