@@ -1,6 +1,10 @@
 """Coded LTMs (codes against a shared dictionary, with window shifts): relighting straight from
 the codes must equal relighting the decoded band, and decoding must place shifted atoms where
 the convention says."""
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -95,3 +99,15 @@ def test_from_codes_rejects_bad_terms():
         bad = atoms.copy()
         bad[1, 0, 0] = -1
         vitrail.Ltm.from_codes(**{**ok, "atoms": bad})
+
+
+def test_the_avx2_kernels_still_pass_where_avx512_ones_are_chosen():
+    """Where the CPU has AVX-512 the unshifted codes kernels run in 16-float vectors, and the AVX2
+    ones (the only ones on other CPUs) would go untested; VITRAIL_MAX_ISA=avx2 selects them. Rerun
+    the kernel test above in a process under that cap: every case must still equal the band."""
+    env = dict(os.environ, VITRAIL_MAX_ISA="avx2")
+    test = f"{os.path.abspath(__file__)}::test_every_codes_kernel_equals_the_decoded_band"
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test], env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert "42 passed" in run.stdout, run.stdout[-3000:]

@@ -2,19 +2,48 @@
 /// \file
 /// \brief The relighters' inner kernels: IEEE half conversion and dot products of a row of weights
 /// (float32, float16 or 8-bit codes) with a light window, AVX2/FMA/F16C where the build targets
-/// them (x86-64-v3), portable loops otherwise. Internal to libvitrail/src/relight.
+/// them (x86-64-v3), portable loops otherwise; inside that build, AVX-512 kernels chosen at run
+/// time where the CPU has them (`avx512Usable`). Internal to libvitrail/src/relight.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 
 #if defined(__AVX2__) && defined(__F16C__) && defined(__FMA__)
 #include <immintrin.h>
 #define VITRAIL_HAVE_F16C 1
+#if defined(__GNUC__) || defined(__clang__)
+#include <cpuid.h>
+// Functions compiled for AVX-512 inside the x86-64-v3 build; called only where avx512Usable().
+#define VITRAIL_HAVE_AVX512_KERNELS 1
+#define VITRAIL_AVX512_TARGET __attribute__((target("avx512f,avx512vl,avx512bw,avx512dq")))
+#endif
 #endif
 
 namespace vitrail::relight_kernels {
+
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+/// Whether the AVX-512 kernels may run: the CPU has AVX-512 F/VL/BW/DQ and the OS saves the
+/// zmm and mask registers (XCR0), unless the environment caps the kernels at AVX2
+/// (VITRAIL_MAX_ISA=avx2: to compare the two paths, or to test the AVX2 one on such a CPU).
+/// CPUID is read directly (no compiler runtime: the portable build's zig toolchain has its own).
+inline bool avx512Usable() {
+  static const bool usable = [] {
+    if (const char* cap = std::getenv("VITRAIL_MAX_ISA"); cap && std::strcmp(cap, "avx2") == 0) return false;
+    unsigned a = 0, b = 0, c = 0, d = 0;
+    if (!__get_cpuid(1, &a, &b, &c, &d) || !(c & bit_OSXSAVE)) return false;
+    unsigned lo = 0, hi = 0;
+    __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
+    if ((lo & 0xe6u) != 0xe6u) return false;  // SSE, AVX, opmask, ZMM_Hi256 and Hi16_ZMM state
+    if (!__get_cpuid_count(7, 0, &a, &b, &c, &d)) return false;
+    const unsigned need = bit_AVX512F | bit_AVX512VL | bit_AVX512BW | bit_AVX512DQ;
+    return (b & need) == need;
+  }();
+  return usable;
+}
+#endif
 
 // ---- IEEE half precision --------------------------------------------------------------------
 

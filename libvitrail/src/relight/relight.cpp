@@ -17,14 +17,15 @@ using detail::PaddedLight;
 namespace kernels = relight_kernels;
 
 // One thread's light windows: per light channel and slot, the p × p block the rows read, gathered
-// into contiguous floats with a zero tail (so the SIMD dot reads whole vectors) and reused while
+// into contiguous floats with a zero tail to whole 16-float vectors (so the SIMD dots, AVX2 or
+// AVX-512, read whole vectors) and reused while
 // the slot's anchor stays the same. Slots are light columns (an anchor row's windows all kept:
 // the camera rows over one light row reuse them, and a window is read long after it was written,
 // never stalled on its own stores) or, for shifted atoms, the shifts of the current anchor.
 class WindowCache {
  public:
   WindowCache(const PaddedLight& planes, int p, int slots)
-      : planes_(planes), p_(p), q_((p * p + 7) / 8 * 8), slots_(slots),
+      : planes_(planes), p_(p), q_((p * p + 15) / 16 * 16), slots_(slots),
         data_(std::size_t(planes.channels) * slots * q_), anchor_(std::size_t(planes.channels) * slots, -1) {}
 
   // The window of light channel `lc` in slot `index`, whose top-left is (u0, v0) in padded
@@ -100,6 +101,27 @@ __attribute__((always_inline)) inline float weightedAtomDot(const CodeTerm* e, c
 }
 #endif
 
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+// weightedAtomDot in 16-float vectors: NZ = 6 for a 9 × 9 atom where AVX2 needs 11 (half the
+// loads and FMAs; ~25 % less time a term measured on a Zen 4 core), the whole window in registers.
+template <int NZ>
+VITRAIL_AVX512_TARGET __attribute__((always_inline)) inline float weightedAtomDot512(const CodeTerm* e, const CodeTerm* end,
+                                                                                    const float* window, const float* atoms) {
+  __m512 win[NZ];
+#pragma GCC unroll 8
+  for (int i = 0; i < NZ; ++i) win[i] = _mm512_loadu_ps(window + 16 * i);
+  __m512 lanes = _mm512_setzero_ps();
+  for (; e != end; ++e) {
+    const float* a = atoms + std::size_t(e->atom) * (16 * NZ);
+    __m512 d[2] = {_mm512_setzero_ps(), _mm512_setzero_ps()};
+#pragma GCC unroll 8
+    for (int i = 0; i < NZ; ++i) d[i % 2] = _mm512_fmadd_ps(_mm512_load_ps(a + 16 * i), win[i], d[i % 2]);
+    lanes = _mm512_fmadd_ps(_mm512_set1_ps(e->weight), _mm512_add_ps(d[0], d[1]), lanes);
+  }
+  return _mm512_reduce_add_ps(lanes);
+}
+#endif
+
 // Coded rows (eqs. 8, 11): y = Σ_t weight_t (shifted atom_t · light window), straight from the
 // codes; s terms cost s w_d² multiply-adds and no band is ever decoded. One pixel, any shift (the
 // general kernel, and pixels whose anchor is off the plane).
@@ -163,17 +185,65 @@ void codedRow(const Ltm& ltm, const float* padded, const PaddedLight& planes, in
   for (; x < Wc; ++x) codedPixel(ltm, planes, x, y, scratch.anchors[std::size_t(x)], scratch.windows, out.pixel(y, x));
 }
 
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+// codedRow<NV> with the AVX-512 dot (its own function: the ISA is a property of the whole body).
+template <int NZ>
+VITRAIL_AVX512_TARGET void codedRow512(const Ltm& ltm, const float* padded, const PaddedLight& planes, int y,
+                                       RowScratch& scratch, ImageView out) {
+  const BandGeometry& g = ltm.geometry();
+  const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height, C = ltm.channels(), S = ltm.slots();
+  g.anchorRow(y, 0, Wc, scratch.anchors.data());
+  for (int x = 0; x < Wc; ++x) {
+    const Anchor a = scratch.anchors[std::size_t(x)];
+    if (!(a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl)) {
+      codedPixel(ltm, planes, x, y, a, scratch.windows, out.pixel(y, x));
+      continue;
+    }
+    const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
+    float* dst = out.pixel(y, x);
+    for (int c = 0; c < C; ++c) {
+      float acc = 0.f;
+      for (int s = 0; s < S; ++s) {
+        const std::size_t r = ltm.rowIndex(x, y, c, s);
+        acc += weightedAtomDot512<NZ>(ltm.termsBegin(r), ltm.termsEnd(r),
+                                      scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key), padded);
+      }
+      dst[c] = acc;
+    }
+  }
+}
+#endif
+
 using CodedRowFn = void (*)(const Ltm&, const float*, const PaddedLight&, int, RowScratch&, ImageView);
 
+// A coded row kernel and the vector its atoms are padded to (floats).
+struct CodedKernel {
+  CodedRowFn row;
+  int vectorFloats;
+};
+
 // The coded row kernel for this LTM: the window in registers when atoms are unshifted and their
-// window fits 12 vectors (w_d ≤ 9), the general one otherwise.
-CodedRowFn codedRowKernel(const Ltm& ltm) {
+// window fits 12 AVX2 vectors (w_d ≤ 9) — in AVX-512 vectors where the CPU has them — the
+// general one otherwise.
+CodedKernel codedRowKernel(const Ltm& ltm) {
 #ifdef VITRAIL_HAVE_F16C
   const int nud = ltm.atoms().window * ltm.atoms().window;
   if (ltm.atomOffset() == 0) {
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+    if (kernels::avx512Usable()) {
+      switch ((nud + 15) / 16) {
+#define VITRAIL_CODED_ROW_512(NZ) \
+  case NZ: return {&codedRow512<NZ>, 16};
+        VITRAIL_CODED_ROW_512(1) VITRAIL_CODED_ROW_512(2) VITRAIL_CODED_ROW_512(3) VITRAIL_CODED_ROW_512(4)
+        VITRAIL_CODED_ROW_512(5) VITRAIL_CODED_ROW_512(6)
+#undef VITRAIL_CODED_ROW_512
+        default: break;
+      }
+    }
+#endif
     switch ((nud + 7) / 8) {
 #define VITRAIL_CODED_ROW(NV) \
-  case NV: return &codedRow<NV>;
+  case NV: return {&codedRow<NV>, 8};
       VITRAIL_CODED_ROW(1) VITRAIL_CODED_ROW(2) VITRAIL_CODED_ROW(3) VITRAIL_CODED_ROW(4) VITRAIL_CODED_ROW(5)
       VITRAIL_CODED_ROW(6) VITRAIL_CODED_ROW(7) VITRAIL_CODED_ROW(8) VITRAIL_CODED_ROW(9) VITRAIL_CODED_ROW(10)
       VITRAIL_CODED_ROW(11) VITRAIL_CODED_ROW(12)
@@ -183,7 +253,7 @@ CodedRowFn codedRowKernel(const Ltm& ltm) {
   }
 #endif
   (void)ltm;
-  return &codedRow<0>;
+  return {&codedRow<0>, 8};
 }
 
 // Banded rows of camera row y: each row's w² weights against its gathered window.
@@ -211,12 +281,13 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
   }
 }
 
-// The atoms copied to whole 8-float vectors each (zero tail), 64-byte aligned: the coded row
-// kernel's loads are aligned and need no mask. K w_d² floats, copied once a frame.
+// The atoms copied to whole vectors of `vectorFloats` (8 or 16) each (zero tail), 64-byte aligned:
+// the coded row kernel's loads are aligned and need no mask. K w_d² floats, copied once a frame.
 class PaddedAtoms {
  public:
-  explicit PaddedAtoms(const AtomSet& atoms)
-      : stride_((atoms.window * atoms.window + 7) / 8 * 8), data_(std::size_t(atoms.count) * stride_ + 16, 0.f) {
+  PaddedAtoms(const AtomSet& atoms, int vectorFloats)
+      : stride_((atoms.window * atoms.window + vectorFloats - 1) / vectorFloats * vectorFloats),
+        data_(std::size_t(atoms.count) * stride_ + 16, 0.f) {
     const int nud = atoms.window * atoms.window;
     float* base = data();
     for (int k = 0; k < atoms.count; ++k) std::copy_n(atoms.atom(k), nud, base + std::size_t(k) * stride_);
@@ -264,9 +335,10 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
     // Window slots: light columns for unshifted atoms, the shifts of the current anchor otherwise.
     const int slots = o > 0 ? (2 * o + 1) * (2 * o + 1) : g.light().width;
     std::vector<RowScratch> scratch = scratchPerThread(planes, ltm.atoms().window, slots, Wc, threads);
-    const CodedRowFn row = codedRowKernel(ltm);
-    const PaddedAtoms padded(ltm.atoms());
-    forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, padded.data(), planes, y, scratch[std::size_t(tid)], out); });
+    const CodedKernel kernel = codedRowKernel(ltm);
+    const PaddedAtoms padded(ltm.atoms(), kernel.vectorFloats);
+    forRowBlocks(g, threads,
+                 [&](int y, int tid) { kernel.row(ltm, padded.data(), planes, y, scratch[std::size_t(tid)], out); });
     return;
   }
   std::vector<RowScratch> scratch = scratchPerThread(planes, g.window(), g.light().width, Wc, threads);
