@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <memory>
+#include <mutex>
 #include <vector>
 
 #include "kernels.h"
@@ -118,7 +120,11 @@ VITRAIL_AVX512_TARGET __attribute__((always_inline)) inline float weightedAtomDo
     for (int i = 0; i < NZ; ++i) d[i % 2] = _mm512_fmadd_ps(_mm512_load_ps(a + 16 * i), win[i], d[i % 2]);
     lanes = _mm512_fmadd_ps(_mm512_set1_ps(e->weight), _mm512_add_ps(d[0], d[1]), lanes);
   }
-  return _mm512_reduce_add_ps(lanes);
+  // The halves through memory, once a row: GCC 12's 512-to-256 extracts and casts (and so
+  // _mm512_reduce_add_ps) trip -Wmaybe-uninitialized on their undefined operand.
+  alignas(64) float half[16];
+  _mm512_store_ps(half, lanes);
+  return kernels::hsum(_mm256_add_ps(_mm256_load_ps(half), _mm256_load_ps(half + 8)));
 }
 #endif
 
@@ -282,7 +288,8 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
 }
 
 // The atoms copied to whole vectors of `vectorFloats` (8 or 16) each (zero tail), 64-byte aligned:
-// the coded row kernel's loads are aligned and need no mask. K w_d² floats, copied once a frame.
+// the coded row kernel's loads are aligned and need no mask. K w_d² floats (`paddedAtoms` keeps
+// the copy of the atom sets in use).
 class PaddedAtoms {
  public:
   PaddedAtoms(const AtomSet& atoms, int vectorFloats)
@@ -303,6 +310,35 @@ class PaddedAtoms {
   int stride_;
   std::vector<float> data_;
 };
+
+// The padded copy of an LTM's atoms, made once per atom set and vector width rather than once a
+// frame (a K = 1024 set is 0.4 MB: ~5 µs of a 32² frame's 27 at K = 256). Atom sets are immutable
+// and shared (std::shared_ptr<const AtomSet>), so a copy stays valid while its set lives; entries
+// are found by owner (never by address, which a new set may reuse) and the few most recent kept.
+std::shared_ptr<const PaddedAtoms> paddedAtoms(const std::shared_ptr<const AtomSet>& atoms, int vectorFloats) {
+  struct Entry {
+    std::weak_ptr<const AtomSet> set;
+    int vectorFloats;
+    std::shared_ptr<const PaddedAtoms> padded;
+  };
+  constexpr std::size_t kKept = 4;
+  static std::mutex mutex;
+  static std::vector<Entry> recent;  // most recent first
+  std::lock_guard<std::mutex> lock(mutex);
+  recent.erase(std::remove_if(recent.begin(), recent.end(), [](const Entry& e) { return e.set.expired(); }),
+               recent.end());
+  for (std::size_t i = 0; i < recent.size(); ++i) {
+    const Entry& e = recent[i];
+    if (e.vectorFloats == vectorFloats && !e.set.owner_before(atoms) && !atoms.owner_before(e.set)) {
+      std::rotate(recent.begin(), recent.begin() + std::ptrdiff_t(i), recent.begin() + std::ptrdiff_t(i) + 1);
+      return recent.front().padded;
+    }
+  }
+  auto padded = std::make_shared<const PaddedAtoms>(*atoms, vectorFloats);
+  recent.insert(recent.begin(), Entry{atoms, vectorFloats, padded});
+  if (recent.size() > kKept) recent.pop_back();
+  return padded;
+}
 
 // Camera rows in blocks of 8 a task: the rows over one light row run on one thread and reuse its windows.
 template <class Body>
@@ -336,9 +372,9 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
     const int slots = o > 0 ? (2 * o + 1) * (2 * o + 1) : g.light().width;
     std::vector<RowScratch> scratch = scratchPerThread(planes, ltm.atoms().window, slots, Wc, threads);
     const CodedKernel kernel = codedRowKernel(ltm);
-    const PaddedAtoms padded(ltm.atoms(), kernel.vectorFloats);
-    forRowBlocks(g, threads,
-                 [&](int y, int tid) { kernel.row(ltm, padded.data(), planes, y, scratch[std::size_t(tid)], out); });
+    const std::shared_ptr<const PaddedAtoms> padded = paddedAtoms(ltm.atomSet(), kernel.vectorFloats);
+    const float* atoms = padded->data();
+    forRowBlocks(g, threads, [&](int y, int tid) { kernel.row(ltm, atoms, planes, y, scratch[std::size_t(tid)], out); });
     return;
   }
   std::vector<RowScratch> scratch = scratchPerThread(planes, g.window(), g.light().width, Wc, threads);
