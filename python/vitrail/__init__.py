@@ -134,7 +134,8 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
                    working_set: bool = True, prune: bool = True, prune_significance: float = 8.0,
                    prune_max_rss_increase: float = 1.0, max_terms: int = 0,
                    weight_bits: int | str = "auto", saturation="auto", ensemble: int | str = "auto",
-                   ensemble_fraction: float = 0.9, ensemble_seed: int = 0, progress=None) -> Ltm:
+                   ensemble_fraction: float = 0.9, ensemble_seed: int = 0,
+                   ensemble_calibrate_mass: bool = True, progress=None) -> Ltm:
     """Sparse recovery in a material dictionary, eqs. (10), (11), (12): returns a coded Ltm.
 
     Parameters
@@ -205,6 +206,12 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         recovery. "auto" (default): 16 members when 3 P < window² (the dictionary's window;
         ``metadata["ensemble_rule"]`` then says so), else one recovery. Measured in
         ``docs/decisions.md``, "Bagging eq. (10) over frame subsets" (``bench/bench_ensemble.py``).
+    ensemble_calibrate_mass : bool
+        With an ensemble (default on): each member is also solved by eq. (7), both predict the
+        frames the member left out, and the stacking weight w in [0, 1] fit there moves each
+        pixel-channel's mass (its floodlight response) to w x the mean's + (1 - w) x eq. (7)'s on
+        all frames, by scaling its code weights (``metadata["ensemble_mass_weight"]``). Few
+        patterns leave the mass least determined; eq. (7)'s errs independently of the prior's.
 
     Returns
     -------
@@ -221,7 +228,7 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
                                   prune_max_rss_increase=prune_max_rss_increase, max_terms=max_terms,
                                   weight_bits=weight_bits, saturation=saturation, ensemble=ensemble,
                                   ensemble_fraction=ensemble_fraction, ensemble_seed=ensemble_seed,
-                                  progress=progress)
+                                  ensemble_calibrate_mass=ensemble_calibrate_mass, progress=progress)
     return _warn_from(ltm)
 
 

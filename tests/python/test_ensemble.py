@@ -28,8 +28,10 @@ def case():
 
 def test_the_ensemble_is_the_mean_of_its_members(case):
     g, D, L, Y = case
-    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, ensemble_fraction=0.7, ensemble_seed=5)
+    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, ensemble_fraction=0.7, ensemble_seed=5,
+                                 ensemble_calibrate_mass=False)
     md = ens.metadata
+    assert "ensemble_mass_weight" not in md
     assert md["ensemble_members"] == 3 and md["ensemble_seed"] == 5 and md["patterns"] == 10
     subsets = [[int(i) for i in s.split(",")] for s in md["ensemble_subsets"].split(";")]
     assert len(subsets) == 3 and len({tuple(s) for s in subsets}) == 3
@@ -135,8 +137,64 @@ def test_every_mode_averages_its_members(opts):
     D = vitrail.learn_dictionary(sample.ltm, atoms=24, shift=1, epsilon=0.02, seed=0, epochs=3)
     L = sim.patterns("gaussian", 30, light_size=g.light_size, channels=3, seed=3, independent_channels=True)
     Y = sim.observe(target.ltm, L, noise=0.01, seed=4)
-    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, **opts)
+    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3, ensemble_calibrate_mass=False, **opts)
     assert ens.geometry.window == (7 if opts.get("shift") else 5)
     subsets = [[int(i) for i in s.split(",")] for s in ens.metadata["ensemble_subsets"].split(";")]
     mean = np.mean([vitrail.recover_sparse(Y[s], L[s], g, D, ensemble=0, **opts).decode().band() for s in subsets], axis=0)
     np.testing.assert_allclose(ens.decode().band(), mean, rtol=1e-5, atol=1e-6 * float(mean.max()))
+
+
+def test_mass_calibration_is_the_held_out_stacking_of_the_mean_and_eq7(case):
+    """Recomputed through the public API: w from the members' held-out frames (the mix's least
+    squares, clipped to [0, 1]), then every pixel-channel of the plain mean scaled so that its
+    floodlight response is w x its own + (1 - w) x eq. (7)'s on all frames."""
+    g, D, L, Y = case
+    kw = dict(ensemble=3, ensemble_fraction=0.7, ensemble_seed=5)
+    plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False, **kw)
+    cal = vitrail.recover_sparse(Y, L, g, D, **kw)
+    md = cal.metadata
+    subsets = [[int(i) for i in s.split(",")] for s in md["ensemble_subsets"].split(";")]
+    num = den = 0.0
+    for s in subsets:
+        sparse_m = vitrail.recover_sparse(Y[s], L[s], g, D, ensemble=0)
+        banded_m = vitrail.recover_banded(Y[s], L[s], g)
+        for p in sorted(set(range(len(L))) - set(s)):
+            re = (Y[p] - sparse_m.relight(L[p])).astype(np.float64).ravel()
+            r7 = (Y[p] - banded_m.relight(L[p])).astype(np.float64).ravel()
+            num -= r7 @ (re - r7)
+            den += (re - r7) @ (re - r7)
+    w = float(np.clip(num / den, 0, 1))
+    assert md["ensemble_mass_heldout_frames"] == 3 * 3
+    assert md["ensemble_mass_weight"] == pytest.approx(w, rel=1e-4, abs=1e-6)
+    assert 0 < w < 1  # this case mixes: the test below would pass vacuously at w = 1
+    flood = np.ones(L.shape[1:], np.float32)
+    f_plain, f7 = plain.relight(flood), vitrail.recover_banded(Y, L, g).relight(flood)
+    want = np.where(f_plain > 0, w * f_plain + (1 - w) * f7, f_plain)
+    np.testing.assert_allclose(cal.relight(flood), want, rtol=1e-4, atol=1e-6 * float(want.max()))
+    # Only the weights move: the same terms, each row scaled by one factor.
+    a, b = plain.codes(), cal.codes()
+    for k in ("row_start", "atom", "dx", "dy"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_mass_calibration_never_relights_a_floodlight_below_eq7_on_four_windows():
+    """Issue 14's bar for few patterns: a floodlight relit by the default ensemble is never worse
+    than eq. (7)'s on the same data (four held-out 32² windows, 8 and 12 Gaussian patterns), and the
+    calibration costs the SNR of T nothing measurable (each case within 0.3 dB of the plain mean)."""
+    g = vitrail.BandGeometry(camera_size=(32, 32), light_size=(32, 32), window=9)
+    flood = np.ones((32, 32, 1), np.float32)
+    for seed in range(4):
+        sample = sim.glass(vitrail.BandGeometry(camera_size=(48, 48), light_size=(48, 48), window=9), channels=1,
+                           material="heterogeneous", seed=10 + seed)
+        target = sim.glass(g, channels=1, material="heterogeneous", seed=20 + seed)
+        D = vitrail.learn_dictionary(sample.ltm, atoms=64, shift=1, epsilon=0.02, seed=seed, epochs=4)
+        yf, T = target.ltm.relight(flood), target.ltm.band()
+        for P in (8, 12):
+            L = sim.patterns("gaussian", P, light_size=g.light_size, seed=30 + seed)
+            Y = sim.observe(target.ltm, L, noise=0.01, seed=40 + seed)
+            psnr = lambda x: 10 * np.log10(float(yf.max()) ** 2 / float(np.mean((x - yf) ** 2)))  # noqa: E731
+            eq7 = psnr(vitrail.recover_banded(Y, L, g).relight(flood))
+            auto = vitrail.recover_sparse(Y, L, g, D)
+            plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False)
+            assert psnr(auto.relight(flood)) >= eq7, (seed, P, psnr(auto.relight(flood)), eq7)
+            assert snr(T, auto.decode().band()) >= snr(T, plain.decode().band()) - 0.3, (seed, P)

@@ -40,7 +40,8 @@ void bindRecoverySparse(py::module_& m) {
                              py::object mu, int shift, const std::string& shiftMode, bool coupled, double muScale,
                              int threads, double tolerance, bool warmStart, bool workingSet, bool prune, double pruneSignificance,
                              double pruneMaxRssIncrease, int maxTerms, py::object weightBits, py::object saturation,
-                             py::object ensembleArg, double ensembleFraction, std::uint64_t ensembleSeed, py::object progress) {
+                             py::object ensembleArg, double ensembleFraction, std::uint64_t ensembleSeed, bool ensembleCalibrateMass,
+                             py::object progress) {
         FloatArray ya = asFloatArray(Y, "recover_sparse: Y"), la = asFloatArray(L, "recover_sparse: L");
         ConstStackView yv = stackView(ya, "recover_sparse: Y (observations)");
         ConstStackView lv = stackView(la, "recover_sparse: L (illuminations)");
@@ -74,6 +75,7 @@ void bindRecoverySparse(py::module_& m) {
         eo.members = ensemble;
         eo.fraction = ensembleFraction;
         eo.seed = ensembleSeed;
+        eo.calibrateMass = ensembleCalibrateMass;
         Ltm out = runWithProgress(cb, [&] { return recoverSparseEnsemble(yv, lv, g, dict, opt, eo); });
         if (automatic) out.metadata()["ensemble_rule"] = std::string("auto: 3 P < nu");
         return out;
@@ -90,6 +92,7 @@ void bindRecoverySparse(py::module_& m) {
       py::arg("max_terms") = CodePruningOptions{}.maxTerms, py::arg("weight_bits") = "auto",
       py::arg("saturation") = "auto", py::arg("ensemble") = "auto",
       py::arg("ensemble_fraction") = EnsembleOptions{}.fraction, py::arg("ensemble_seed") = EnsembleOptions{}.seed,
+      py::arg("ensemble_calibrate_mass") = EnsembleOptions{}.calibrateMass,
       py::arg("progress") = py::none(),
       R"doc(Sparse recovery in a material dictionary, eqs. (10)-(12); returns a coded Ltm.
 
@@ -103,7 +106,9 @@ prune (default on): compact codes, each row pruned by backward elimination on th
 (see prune_codes for prune_significance, prune_max_rss_increase, max_terms, weight_bits).
 ensemble: N >= 1, the mean of N recoveries, each from a random ensemble_fraction of the frames (drawn
 from ensemble_seed; recovery/ensemble.h); 0, one recovery; 'auto' (default), 16 members when
-3 P < window^2 (few patterns), else one recovery.)doc");
+3 P < window^2 (few patterns), else one recovery. ensemble_calibrate_mass (default on): each row's
+mass (its floodlight response) moved toward eq. (7)'s by a weight fit on the members' held-out frames
+(metadata ensemble_mass_weight; recovery/ensemble.h).)doc");
 }
 
 }  // namespace vitrail::python

@@ -11,6 +11,7 @@
 
 #include "vitrail/model/error.h"
 #include "vitrail/recovery/banded.h"
+#include "vitrail/relight/relight.h"
 
 namespace vitrail {
 
@@ -58,6 +59,35 @@ constexpr const char* kSummed[] = {"solves", "solver_failures", "fallbacks", "wo
 constexpr const char* kWorst[] = {"max_kkt_violation", "max_window_condition", "ill_conditioned_windows",
                                   "uniform_light_unseen_windows", "pixels_missing_frames", "saturated_observations"};
 
+// The held-out sums of the mass calibration's least squares in w: for residuals r = y − T ℓ of
+// the mean's member (re) and of eq. (7)'s (r7), the mix's residual is r7 + w (re − r7).
+struct HeldOutFit {
+  double num = 0, den = 0;
+  std::int64_t frames = 0;
+  void add(const Ltm& sparseMember, const Ltm& bandedMember, ConstStackView Y, ConstStackView L, int frame,
+           float saturation, int threads) {
+    const Image pe = relight(sparseMember, L.frame(frame), threads);
+    const Image p7 = relight(bandedMember, L.frame(frame), threads);
+    const float* y = Y.data + std::size_t(frame) * Y.frameStride();
+    const std::size_t n = Y.frameStride();
+    for (std::size_t i = 0; i < n; ++i) {
+      if (!std::isfinite(y[i]) || y[i] >= saturation) continue;
+      const double re = double(y[i]) - pe.data()[i], r7 = double(y[i]) - p7.data()[i], d = re - r7;
+      num -= r7 * d;
+      den += d * d;
+    }
+    ++frames;
+  }
+  double weight() const { return den > 0 && std::isfinite(num / den) ? std::clamp(num / den, 0.0, 1.0) : 1.0; }
+};
+
+// The light that relights a row's mass: ones over the plane, in L's channels.
+Image floodlight(ConstStackView L) {
+  Image flood(L.height, L.width, L.channels);
+  std::fill(flood.data(), flood.data() + std::size_t(L.height) * L.width * L.channels, 1.f);
+  return flood;
+}
+
 }  // namespace
 
 Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry& g, const Dictionary& dict,
@@ -80,6 +110,12 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   std::vector<CodeTerm> row;
   std::vector<Sum> merged;
   std::optional<Ltm> shape;  // the first member, emptied of codes: geometry, channels, atoms, coupling
+  BandedRecoveryOptions banded;
+  banded.threads = sparse.threads;
+  banded.saturation = sparse.saturation;
+  banded.tolerance = 1e-10;
+  const float saturation = opt.calibrateMass ? saturationLevel(Y, sparse.saturation, "recover_sparse") : 0.f;
+  HeldOutFit heldOut;
   for (int m = 0; m < M; ++m) {
     SparseRecoveryOptions o = sparse;
     if (sparse.progress) o.progress = [&, m](double f) { return sparse.progress((m + f) / M); };
@@ -92,6 +128,13 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
                              std::vector<std::uint64_t>(rows + 1, 0), {}, member.coupling());
     }
     metas.push_back(member.metadata());
+    const std::vector<int>& kept = subsets[std::size_t(m)];
+    if (opt.calibrateMass && int(kept.size()) < Y.count) {
+      const Ltm bandedMember = recoverBanded(Ym.view(), Lm.view(), g, banded);
+      for (int p = 0; p < Y.count; ++p)
+        if (!std::binary_search(kept.begin(), kept.end(), p))
+          heldOut.add(member, bandedMember, Y, L, p, saturation, sparse.threads);
+    }
     for (std::size_t r = 0; r < rows; ++r) {
       row.assign(member.termsBegin(r), member.termsEnd(r));
       std::sort(row.begin(), row.end(), before);
@@ -127,6 +170,22 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     }
     std::vector<Sum>().swap(sums[r]);
     rowStart[r + 1] = terms.size();
+  }
+  const double w = heldOut.weight();
+  if (opt.calibrateMass && heldOut.frames > 0 && w < 1) {
+    // Each (pixel, channel)'s rows (its S slots, consecutive) scaled to the calibrated mass.
+    const Ltm mean = Ltm::fromCodes(shape->geometry(), shape->channels(), shape->atomSet(), rowStart, terms,
+                                    shape->coupling());
+    const Image flood = floodlight(L);
+    const Image massMean = relight(mean, flood.view(), sparse.threads);
+    const Image mass7 = relight(recoverBanded(Y, L, g, banded), flood.view(), sparse.threads);
+    const std::size_t slots = rows / (std::size_t(g.cameraPixels()) * std::size_t(shape->channels()));
+    for (std::size_t r = 0; r < rows; ++r) {
+      const float me = massMean.data()[r / slots], m7 = mass7.data()[r / slots];
+      if (!(me > 0)) continue;
+      const double scale = (w * me + (1 - w) * double(m7)) / me;
+      for (std::uint64_t t = rowStart[r]; t < rowStart[r + 1]; ++t) terms[t].weight = float(terms[t].weight * scale);
+    }
   }
   Ltm out = Ltm::fromCodes(shape->geometry(), shape->channels(), shape->atomSet(), std::move(rowStart),
                            std::move(terms), shape->coupling());
@@ -186,6 +245,10 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     for (std::size_t i = 0; i < subset.size(); ++i) list += (i ? "," : "") + std::to_string(subset[i]);
   }
   md["ensemble_subsets"] = list;
+  if (opt.calibrateMass) {
+    md["ensemble_mass_weight"] = w;
+    md["ensemble_mass_heldout_frames"] = heldOut.frames;
+  }
   return out;
 }
 

@@ -29,6 +29,10 @@ struct EnsembleOptions {
   int members = 16;         ///< M recoveries averaged
   double fraction = 0.9;    ///< share of the frames each member keeps (rounded; at least one frame)
   std::uint64_t seed = 0;   ///< the subsets are drawn from this seed (the same seed, the same LTM)
+  /// Calibrate each row's mass (its floodlight response) on the members' held-out frames: the mean's
+  /// mass becomes w · its own + (1 − w) · eq. (7)'s, w ∈ [0, 1] the stacking weight of the two
+  /// estimates fit on the frames each member left out (see `recoverSparseEnsemble`).
+  bool calibrateMass = true;
 };
 
 /// The members `ensemble = "auto"` averages for P frames and a dictionary window of ν = w_d² cells:
@@ -47,6 +51,15 @@ std::vector<std::vector<int>> ensembleSubsets(int frames, const EnsembleOptions&
 /// summed and their worst figures (KKT, conditioning) the worst over members, `ensemble_members`,
 /// `ensemble_fraction`, `ensemble_seed` and `ensemble_subsets` (the members' frames, "0,2,…;1,…").
 /// Progress and cancellation: `sparse.progress`, over all members.
+///
+/// With `calibrateMass`, member m is also solved by eq. (7) (`recoverBanded`) on its frames, and both
+/// predict the frames it left out: w = argmin Σ_m Σ_{p∉S_m} ‖y_p − (w T_m + (1 − w) T7_m) ℓ_p‖²,
+/// clipped to [0, 1] (non-finite and saturated observations left out; no held-out frame: w = 1).
+/// Each (pixel, channel)'s code weights are then scaled so that its floodlight response is
+/// w · the mean's + (1 − w) · that of eq. (7) on all frames: the codes and their supports stay, and
+/// so does the file kind. Few patterns leave a pixel's mass — what a floodlight or any broad light
+/// relights — least determined; eq. (7)'s estimate of it errs independently of the prior's.
+/// Metadata: `ensemble_mass_weight` (w), `ensemble_mass_heldout_frames`.
 /// \throw InvalidArgument as recoverSparse and ensembleSubsets; Cancelled if the callback said stop.
 Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
                           const SparseRecoveryOptions& sparse, const EnsembleOptions& options = {});
