@@ -212,6 +212,9 @@ def recover_sparse(Y, L, geometry: BandGeometry, dictionary, mu="auto", shift: i
         pixel-channel's mass (its floodlight response) to w x the mean's + (1 - w) x eq. (7)'s on
         all frames, by scaling its code weights (``metadata["ensemble_mass_weight"]``). Few
         patterns leave the mass least determined; eq. (7)'s errs independently of the prior's.
+        Only for frames as independent as controlled patterns (``ensemble_frame_directions``, the
+        directions they resolve, near their count); sky frames repeat one scene, a held-out one
+        tests nothing, and they are left uncalibrated (``ensemble_mass_calibrated`` = 0).
 
     Returns
     -------

@@ -167,6 +167,7 @@ def test_mass_calibration_is_the_held_out_stacking_of_the_mean_and_eq7(case):
     assert md["ensemble_mass_heldout_frames"] == 3 * 3
     assert md["ensemble_mass_weight"] == pytest.approx(w, rel=1e-4, abs=1e-6)
     assert 0 < w < 1  # this case mixes: the test below would pass vacuously at w = 1
+    assert md["ensemble_mass_calibrated"] == 1 and md["ensemble_frame_directions"] == len(L)
     flood = np.ones(L.shape[1:], np.float32)
     f_plain, f7 = plain.relight(flood), vitrail.recover_banded(Y, L, g).relight(flood)
     want = np.where(f_plain > 0, w * f_plain + (1 - w) * f7, f_plain)
@@ -198,3 +199,24 @@ def test_mass_calibration_never_relights_a_floodlight_below_eq7_on_four_windows(
             plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False)
             assert psnr(auto.relight(flood)) >= eq7, (seed, P, psnr(auto.relight(flood)), eq7)
             assert snr(T, auto.decode().band()) >= snr(T, plain.decode().band()) - 0.3, (seed, P)
+
+
+def test_mass_is_not_calibrated_on_frames_that_repeat_one_sky():
+    """Sky frames resolve one or two directions however many they are: a held-out sky frame is a
+    near-copy of the kept ones and would reward eq. (7) for fitting the sky (measured: a floodlight
+    22 -> 9 dB). There the ensemble stays the plain mean, and the metadata say why."""
+    import natural_like
+
+    g = vitrail.BandGeometry(camera_size=(16, 16), light_size=(16, 16), window=5)
+    sample = sim.glass(vitrail.BandGeometry(camera_size=(32, 32), light_size=(32, 32), window=5), channels=3,
+                       material="heterogeneous", seed=21)
+    D = vitrail.learn_dictionary(sample.ltm, atoms=48, shift=1, epsilon=0.02, seed=0, epochs=4)
+    truth = sim.glass(g, channels=3, material="heterogeneous", seed=22).ltm
+    L = np.ascontiguousarray(natural_like.frames(g.light_size, 60, seed=4)[:8])
+    Y = sim.observe(truth, L, noise=0.01, seed=3)
+    auto = vitrail.recover_sparse(Y, L, g, D)
+    md = auto.metadata
+    assert md["ensemble_members"] == 16 and md["ensemble_mass_calibrated"] == 0
+    assert md["ensemble_frame_directions"] <= 2 and "ensemble_mass_weight" not in md
+    plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False)
+    np.testing.assert_array_equal(auto.codes()["weight"], plain.codes()["weight"])

@@ -11,6 +11,7 @@
 
 #include "vitrail/model/error.h"
 #include "vitrail/recovery/banded.h"
+#include "vitrail/recovery/windows.h"
 #include "vitrail/relight/relight.h"
 
 namespace vitrail {
@@ -114,7 +115,13 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   banded.threads = sparse.threads;
   banded.saturation = sparse.saturation;
   banded.tolerance = 1e-10;
-  const float saturation = opt.calibrateMass ? saturationLevel(Y, sparse.saturation, "recover_sparse") : 0.f;
+  // Held-out frames test how a model generalises only if the kept frames do not predict them by
+  // the light alone: controlled patterns resolve as many directions as frames at a tenth of the
+  // strongest's scale, skies one or two (their frames repeat one scene, and the held-out fit would
+  // reward eq. (7) for fitting the sky, not the window). Calibrate only the former.
+  const int directions = opt.calibrateMass ? resolvedDirections(LightSeries(L, "recover_sparse"), g, 1e-2) : 0;
+  const bool calibrate = opt.calibrateMass && 4 * directions >= 3 * std::min(Y.count, g.nu());
+  const float saturation = calibrate ? saturationLevel(Y, sparse.saturation, "recover_sparse") : 0.f;
   HeldOutFit heldOut;
   for (int m = 0; m < M; ++m) {
     SparseRecoveryOptions o = sparse;
@@ -129,7 +136,7 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     }
     metas.push_back(member.metadata());
     const std::vector<int>& kept = subsets[std::size_t(m)];
-    if (opt.calibrateMass && int(kept.size()) < Y.count) {
+    if (calibrate && int(kept.size()) < Y.count) {
       const Ltm bandedMember = recoverBanded(Ym.view(), Lm.view(), g, banded);
       for (int p = 0; p < Y.count; ++p)
         if (!std::binary_search(kept.begin(), kept.end(), p))
@@ -172,7 +179,7 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     rowStart[r + 1] = terms.size();
   }
   const double w = heldOut.weight();
-  if (opt.calibrateMass && heldOut.frames > 0 && w < 1) {
+  if (calibrate && heldOut.frames > 0 && w < 1) {
     // Each (pixel, channel)'s rows (its S slots, consecutive) scaled to the calibrated mass.
     const Ltm mean = Ltm::fromCodes(shape->geometry(), shape->channels(), shape->atomSet(), rowStart, terms,
                                     shape->coupling());
@@ -246,6 +253,10 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   }
   md["ensemble_subsets"] = list;
   if (opt.calibrateMass) {
+    md["ensemble_frame_directions"] = std::int64_t(directions);
+    md["ensemble_mass_calibrated"] = std::int64_t(calibrate);
+  }
+  if (calibrate) {
     md["ensemble_mass_weight"] = w;
     md["ensemble_mass_heldout_frames"] = heldOut.frames;
   }

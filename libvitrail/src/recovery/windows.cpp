@@ -158,7 +158,7 @@ void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, in
     }
 }
 
-int resolvedDirections(const LightSeries& light, const BandGeometry& g) {
+int resolvedDirections(const LightSeries& light, const BandGeometry& g, double relativeEigenvalue) {
   const int w = g.window(), h = w / 2, W = g.light().width, H = g.light().height;
   const int spanX = std::max(1, W - 2 * h), spanY = std::max(1, H - 2 * h);
   const int gx = std::min(5, spanX), gy = std::min(5, spanY);
@@ -173,7 +173,7 @@ int resolvedDirections(const LightSeries& light, const BandGeometry& g) {
         const Eigen::MatrixXd gram = ln * ln.transpose();
         const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(gram, Eigen::EigenvaluesOnly).eigenvalues();
         const double top = ev.maxCoeff();
-        counts.push_back(top > 0 ? int((ev.array() >= 1e-4 * top).count()) : 0);
+        counts.push_back(top > 0 ? int((ev.array() >= relativeEigenvalue * top).count()) : 0);
       }
   auto mid = counts.begin() + std::ptrdiff_t(counts.size() / 2);
   std::nth_element(counts.begin(), mid, counts.end());

@@ -31,7 +31,8 @@ struct EnsembleOptions {
   std::uint64_t seed = 0;   ///< the subsets are drawn from this seed (the same seed, the same LTM)
   /// Calibrate each row's mass (its floodlight response) on the members' held-out frames: the mean's
   /// mass becomes w · its own + (1 − w) · eq. (7)'s, w ∈ [0, 1] the stacking weight of the two
-  /// estimates fit on the frames each member left out (see `recoverSparseEnsemble`).
+  /// estimates fit on the frames each member left out, where the frames are independent enough
+  /// for that (controlled patterns; see `recoverSparseEnsemble`).
   bool calibrateMass = true;
 };
 
@@ -59,7 +60,11 @@ std::vector<std::vector<int>> ensembleSubsets(int frames, const EnsembleOptions&
 /// w · the mean's + (1 − w) · that of eq. (7) on all frames: the codes and their supports stay, and
 /// so does the file kind. Few patterns leave a pixel's mass — what a floodlight or any broad light
 /// relights — least determined; eq. (7)'s estimate of it errs independently of the prior's.
-/// Metadata: `ensemble_mass_weight` (w), `ensemble_mass_heldout_frames`.
+/// Only where the frames are distinct enough to validate on — as many resolved directions as frames
+/// (`resolvedDirections` at 1e-2, at least 3/4 of min(P, ν)): controlled patterns, not skies, whose
+/// held-out frames repeat the kept ones and would reward eq. (7) for fitting the sky.
+/// Metadata: `ensemble_frame_directions`, `ensemble_mass_calibrated` (0/1) and, when calibrated,
+/// `ensemble_mass_weight` (w), `ensemble_mass_heldout_frames`.
 /// \throw InvalidArgument as recoverSparse and ensembleSubsets; Cancelled if the callback said stop.
 Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
                           const SparseRecoveryOptions& sparse, const EnsembleOptions& options = {});

@@ -133,7 +133,8 @@ void gatherWindow(const LightSeries& light, int plane, const BandGeometry& g, in
 /// L_n L_nᵀ at or above (1%)² of the largest (a 1% noise floor), median over up to 25 interior
 /// windows of every plane. Controlled patterns resolve min(P, ν); natural light far fewer, its
 /// frames repeating one scene (measured: 16–21 of 105 sky frames behind a window).
-int resolvedDirections(const LightSeries& light, const BandGeometry& g);
+/// `relativeEigenvalue` moves the floor (1e-2: directions above a tenth of the strongest's scale).
+int resolvedDirections(const LightSeries& light, const BandGeometry& g, double relativeEigenvalue = 1e-4);
 
 /// One window's measurement matrix \f$ L_n \f$ (its on-plane cells × P) and Gram, in double.
 class WindowFit {
