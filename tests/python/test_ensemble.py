@@ -149,6 +149,7 @@ def test_mass_calibration_is_the_held_out_stacking_of_the_mean_and_eq7(case):
     squares, clipped to [0, 1]), then every pixel-channel of the plain mean scaled so that its
     floodlight response is w x its own + (1 - w) x eq. (7)'s on all frames."""
     g, D, L, Y = case
+    L, Y = np.ascontiguousarray(L[:8]), np.ascontiguousarray(Y[:8])  # 3 P < 25 cells: the calibrated regime
     kw = dict(ensemble=3, ensemble_fraction=0.7, ensemble_seed=5)
     plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False, **kw)
     cal = vitrail.recover_sparse(Y, L, g, D, **kw)
@@ -164,7 +165,7 @@ def test_mass_calibration_is_the_held_out_stacking_of_the_mean_and_eq7(case):
             num -= r7 @ (re - r7)
             den += (re - r7) @ (re - r7)
     w = float(np.clip(num / den, 0, 1))
-    assert md["ensemble_mass_heldout_frames"] == 3 * 3
+    assert md["ensemble_mass_heldout_frames"] == sum(len(L) - len(s) for s in subsets) > 0
     assert md["ensemble_mass_weight"] == pytest.approx(w, rel=1e-4, abs=1e-6)
     assert 0 < w < 1  # this case mixes: the test below would pass vacuously at w = 1
     assert md["ensemble_mass_calibrated"] == 1 and md["ensemble_frame_directions"] == len(L)
@@ -220,3 +221,13 @@ def test_mass_is_not_calibrated_on_frames_that_repeat_one_sky():
     assert md["ensemble_frame_directions"] <= 2 and "ensemble_mass_weight" not in md
     plain = vitrail.recover_sparse(Y, L, g, D, ensemble_calibrate_mass=False)
     np.testing.assert_array_equal(auto.codes()["weight"], plain.codes()["weight"])
+
+
+def test_mass_is_not_calibrated_from_a_third_of_the_window_up(case):
+    """Measured to help only below P = window²/3 (near P = window² it lost a floodlight 1.6 dB):
+    an explicit ensemble with more frames is the plain mean."""
+    g, D, L, Y = case  # P = 10 frames, 3 P >= 25 cells
+    ens = vitrail.recover_sparse(Y, L, g, D, ensemble=3)
+    assert ens.metadata["ensemble_mass_calibrated"] == 0 and "ensemble_mass_weight" not in ens.metadata
+    plain = vitrail.recover_sparse(Y, L, g, D, ensemble=3, ensemble_calibrate_mass=False)
+    np.testing.assert_array_equal(ens.codes()["weight"], plain.codes()["weight"])

@@ -119,8 +119,12 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   // the light alone: controlled patterns resolve as many directions as frames at a tenth of the
   // strongest's scale, skies one or two (their frames repeat one scene, and the held-out fit would
   // reward eq. (7) for fitting the sky, not the window). Calibrate only the former.
+  // And only with few frames (3 P < ν_d, where the ensemble is on by default): there every case
+  // measured gained; near P = ν the held-out fit, blind to the mass that zero-mean patterns never
+  // probe, took enough of eq. (7) to lose 1.6 dB on a floodlight (docs/decisions.md).
   const int directions = opt.calibrateMass ? resolvedDirections(LightSeries(L, "recover_sparse"), g, 1e-2) : 0;
-  const bool calibrate = opt.calibrateMass && 4 * directions >= 3 * std::min(Y.count, g.nu());
+  const bool calibrate = opt.calibrateMass && autoEnsembleMembers(Y.count, dict.window() * dict.window()) > 0 &&
+                         4 * directions >= 3 * std::min(Y.count, g.nu());
   const float saturation = calibrate ? saturationLevel(Y, sparse.saturation, "recover_sparse") : 0.f;
   HeldOutFit heldOut;
   for (int m = 0; m < M; ++m) {
