@@ -72,7 +72,7 @@ struct HeldOutFit {
     const float* y = Y.data + std::size_t(frame) * Y.frameStride();
     const std::size_t n = Y.frameStride();
     for (std::size_t i = 0; i < n; ++i) {
-      if (!std::isfinite(y[i]) || y[i] >= saturation) continue;
+      if (!usableObservation(y[i], saturation)) continue;
       const double re = double(y[i]) - pe.data()[i], r7 = double(y[i]) - p7.data()[i], d = re - r7;
       num -= r7 * d;
       den += d * d;
@@ -81,13 +81,6 @@ struct HeldOutFit {
   }
   double weight() const { return den > 0 && std::isfinite(num / den) ? std::clamp(num / den, 0.0, 1.0) : 1.0; }
 };
-
-// The light that relights a row's mass: ones over the plane, in L's channels.
-Image floodlight(ConstStackView L) {
-  Image flood(L.height, L.width, L.channels);
-  std::fill(flood.data(), flood.data() + std::size_t(L.height) * L.width * L.channels, 1.f);
-  return flood;
-}
 
 }  // namespace
 
@@ -114,7 +107,6 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   BandedRecoveryOptions banded;
   banded.threads = sparse.threads;
   banded.saturation = sparse.saturation;
-  banded.tolerance = 1e-10;
   // Held-out frames test how a model generalises only if the kept frames do not predict them by
   // the light alone: controlled patterns resolve as many directions as frames at a tenth of the
   // strongest's scale, skies one or two (their frames repeat one scene, and the held-out fit would
@@ -122,9 +114,10 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
   // And only with few frames (3 P < ν_d, where the ensemble is on by default): there every case
   // measured gained; near P = ν the held-out fit, blind to the mass that zero-mean patterns never
   // probe, took enough of eq. (7) to lose 1.6 dB on a floodlight (docs/decisions.md).
-  const int directions = opt.calibrateMass ? resolvedDirections(LightSeries(L, "recover_sparse"), g, 1e-2) : 0;
-  const bool calibrate = opt.calibrateMass && autoEnsembleMembers(Y.count, dict.window() * dict.window()) > 0 &&
-                         4 * directions >= 3 * std::min(Y.count, g.nu());
+  const bool fewFrames = autoEnsembleMembers(Y.count, dict.window() * dict.window()) > 0;
+  const int directions =
+      opt.calibrateMass && fewFrames ? resolvedDirections(LightSeries(L, "recover_sparse"), g, 1e-2) : 0;
+  const bool calibrate = opt.calibrateMass && fewFrames && 4 * directions >= 3 * std::min(Y.count, g.nu());
   const float saturation = calibrate ? saturationLevel(Y, sparse.saturation, "recover_sparse") : 0.f;
   HeldOutFit heldOut;
   for (int m = 0; m < M; ++m) {
@@ -187,7 +180,7 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     // Each (pixel, channel)'s rows (its S slots, consecutive) scaled to the calibrated mass.
     const Ltm mean = Ltm::fromCodes(shape->geometry(), shape->channels(), shape->atomSet(), rowStart, terms,
                                     shape->coupling());
-    const Image flood = floodlight(L);
+    const Image flood(L.height, L.width, L.channels, 1.f);  // relights each row's mass
     const Image massMean = relight(mean, flood.view(), sparse.threads);
     const Image mass7 = relight(recoverBanded(Y, L, g, banded), flood.view(), sparse.threads);
     const std::size_t slots = rows / (std::size_t(g.cameraPixels()) * std::size_t(shape->channels()));
@@ -256,10 +249,8 @@ Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry
     for (std::size_t i = 0; i < subset.size(); ++i) list += (i ? "," : "") + std::to_string(subset[i]);
   }
   md["ensemble_subsets"] = list;
-  if (opt.calibrateMass) {
-    md["ensemble_frame_directions"] = std::int64_t(directions);
-    md["ensemble_mass_calibrated"] = std::int64_t(calibrate);
-  }
+  if (opt.calibrateMass) md["ensemble_mass_calibrated"] = std::int64_t(calibrate);
+  if (opt.calibrateMass && fewFrames) md["ensemble_frame_directions"] = std::int64_t(directions);
   if (calibrate) {
     md["ensemble_mass_weight"] = w;
     md["ensemble_mass_heldout_frames"] = heldOut.frames;

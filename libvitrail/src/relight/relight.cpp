@@ -192,7 +192,9 @@ void codedRow(const Ltm& ltm, const float* padded, const PaddedLight& planes, in
 }
 
 #ifdef VITRAIL_HAVE_AVX512_KERNELS
-// codedRow<NV> with the AVX-512 dot (its own function: the ISA is a property of the whole body).
+// codedRow<NV> with the AVX-512 dot. Its own copy of the row loop: GCC refuses to inline a
+// target("avx512f") function into a shared template without that target (checked: "target
+// specific option mismatch", functors included), and a call per term would cost the gain.
 template <int NZ>
 VITRAIL_AVX512_TARGET void codedRow512(const Ltm& ltm, const float* padded, const PaddedLight& planes, int y,
                                        RowScratch& scratch, ImageView out) {

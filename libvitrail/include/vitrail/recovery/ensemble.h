@@ -64,7 +64,8 @@ std::vector<std::vector<int>> ensembleSubsets(int frames, const EnsembleOptions&
 /// (`resolvedDirections` at 1e-2, at least 3/4 of min(P, ν)): controlled patterns, not skies, whose
 /// held-out frames repeat the kept ones and would reward eq. (7) for fitting the sky; and only with
 /// few frames (3P < ν_d, `autoEnsembleMembers`'s regime), the only one where it was measured to help.
-/// Metadata: `ensemble_frame_directions`, `ensemble_mass_calibrated` (0/1) and, when calibrated,
+/// Metadata: `ensemble_mass_calibrated` (0/1), `ensemble_frame_directions` (below 3P < ν_d, where
+/// it is judged) and, when calibrated,
 /// `ensemble_mass_weight` (w), `ensemble_mass_heldout_frames`.
 /// \throw InvalidArgument as recoverSparse and ensembleSubsets; Cancelled if the callback said stop.
 Ltm recoverSparseEnsemble(ConstStackView Y, ConstStackView L, const BandGeometry& geometry, const Dictionary& dict,
