@@ -65,6 +65,57 @@ def test_every_codes_kernel_equals_the_decoded_band(window, wd, affine, light_ch
     np.testing.assert_array_equal(ltm.relight(light_img, threads=2), a)
 
 
+# Dictionaries that leave cells unused: the register kernels keep only the cells some atom
+# weighs (the dictionary's support) and gather only those of each window. A border ring and a
+# hole mid-row (runs broken), an 11 x 11 dictionary whose support fits the registers (it would
+# not whole), a support reaching one corner through a single atom, and an all-zero dictionary.
+SUPPORTS = {
+    "ring_and_hole": (9, lambda m: m.__setitem__((slice(1, 8), slice(1, 8)), True) or m.__setitem__((4, 3), False)),
+    "11x11_centre": (11, lambda m: m.__setitem__((slice(3, 8), slice(2, 9)), True)),
+    "one_corner": (9, lambda m: m.__setitem__((slice(3, 6), slice(3, 6)), True)),
+    "all_zero": (9, lambda m: None),
+}
+
+
+@pytest.mark.parametrize("support", sorted(SUPPORTS))
+@pytest.mark.parametrize("light_channels", [3, 1])
+def test_codes_kernels_on_a_dictionary_support_equal_the_decoded_band(support, light_channels):
+    wd, fill = SUPPORTS[support]
+    rng = np.random.default_rng(len(support) * 7 + light_channels)
+    camera, light = (61, 45), (29, 21)
+    g, ltm, (atoms, row_start, atom, dx, dy, weight) = random_coded(rng, camera, light, window=wd, wd=wd, K=40,
+                                                                   channels=3, terms_per_row=7)
+    mask = np.zeros((wd, wd), bool)
+    fill(mask)
+    atoms = atoms * mask
+    if support == "one_corner":
+        atoms[5, 0, wd - 1] = 0.5  # one atom alone reaches the top-right corner
+    ltm = vitrail.Ltm.from_codes(atoms, row_start, atom, dx, dy, weight, g, 3)
+    light_img = rng.random((light[1], light[0], light_channels)).astype(np.float32)
+    a = ltm.relight(light_img, threads=1)
+    dense = ltm.decode()
+    b = dense.relight(light_img, threads=1)
+    # An explicit product of the decoded band as a third opinion (numpy, not our kernels).
+    band = dense.band().reshape(camera[1], camera[0], 3, wd, wd)
+    pad = wd // 2
+    planes = np.pad(np.broadcast_to(light_img, (light[1], light[0], 3)), ((pad, pad), (pad, pad), (0, 0)))
+    ax = ((2 * np.arange(camera[0]) + 1) * light[0]) // (2 * camera[0])
+    ay = ((2 * np.arange(camera[1]) + 1) * light[1]) // (2 * camera[1])
+    ref = np.zeros((camera[1], camera[0], 3))
+    for y in range(camera[1]):
+        for x in range(camera[0]):
+            win = planes[ay[y]:ay[y] + wd, ax[x]:ax[x] + wd, :].astype(np.float64)
+            ref[y, x] = np.einsum("cij,ijc->c", band[y, x], win)
+    scale = max(np.abs(ref).max(), 1e-30)
+    np.testing.assert_allclose(b, ref, rtol=2e-5, atol=1e-6 * scale)
+    np.testing.assert_allclose(a, ref, rtol=2e-5, atol=1e-6 * scale)
+    if support == "all_zero":
+        assert not a.any()
+    else:
+        assert np.abs(ref).max() > 0
+    np.testing.assert_array_equal(ltm.relight(light_img, threads=2), a)
+
+
 def test_decode_places_shifted_atom_by_convention():
     rng = np.random.default_rng(3)
     g = vitrail.BandGeometry(camera_size=(8, 8), light_size=(8, 8), window=7)
@@ -104,10 +155,12 @@ def test_from_codes_rejects_bad_terms():
 def test_the_avx2_kernels_still_pass_where_avx512_ones_are_chosen():
     """Where the CPU has AVX-512 the unshifted codes kernels run in 16-float vectors, and the AVX2
     ones (the only ones on other CPUs) would go untested; VITRAIL_MAX_ISA=avx2 selects them. Rerun
-    the kernel test above in a process under that cap: every case must still equal the band."""
+    the kernel tests above in a process under that cap: every case must still equal the band."""
     env = dict(os.environ, VITRAIL_MAX_ISA="avx2")
-    test = f"{os.path.abspath(__file__)}::test_every_codes_kernel_equals_the_decoded_band"
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test], env=env,
+    tests = [f"{os.path.abspath(__file__)}::{name}" for name in
+             ("test_every_codes_kernel_equals_the_decoded_band",
+              "test_codes_kernels_on_a_dictionary_support_equal_the_decoded_band")]
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests], env=env,
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    assert "42 passed" in run.stdout, run.stdout[-3000:]
+    assert "50 passed" in run.stdout, run.stdout[-3000:]

@@ -116,6 +116,16 @@ inline float hsum(__m256 v) {
 }
 #endif
 
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+// The sum of a zmm's lanes. Its halves go through memory: GCC 12's 512-to-256 extracts and casts
+// (and so _mm512_reduce_add_ps) trip -Wmaybe-uninitialized on their undefined operand.
+VITRAIL_AVX512_TARGET __attribute__((always_inline)) inline float hsum512(__m512 v) {
+  alignas(64) float half[16];
+  _mm512_store_ps(half, v);
+  return hsum(_mm256_add_ps(_mm256_load_ps(half), _mm256_load_ps(half + 8)));
+}
+#endif
+
 #ifdef VITRAIL_HAVE_F16C
 // Rows padded to whole 8-float vectors (n % 8 == 0): four independent FMA chains hide latency.
 inline float dotPadded(const float* a, const float* b, int n) {

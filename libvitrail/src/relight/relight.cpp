@@ -18,16 +18,27 @@ namespace {
 using detail::PaddedLight;
 namespace kernels = relight_kernels;
 
+// A run of a window's cells: `length` cells of window row `row` from column `column` on.
+struct CellRun {
+  int row, column, length;
+};
+
 // One thread's light windows: per light channel and slot, the p × p block the rows read, gathered
 // into contiguous floats with a zero tail to whole 16-float vectors (so the SIMD dots, AVX2 or
 // AVX-512, read whole vectors) and reused while
 // the slot's anchor stays the same. Slots are light columns (an anchor row's windows all kept:
 // the camera rows over one light row reuse them, and a window is read long after it was written,
 // never stalled on its own stores) or, for shifted atoms, the shifts of the current anchor.
+// Given a dictionary's support (`CellRuns`), only those cells are gathered, in the order the
+// compacted atoms store them.
 class WindowCache {
  public:
   WindowCache(const PaddedLight& planes, int p, int slots)
       : planes_(planes), p_(p), q_((p * p + 15) / 16 * 16), slots_(slots),
+        data_(std::size_t(planes.channels) * slots * q_), anchor_(std::size_t(planes.channels) * slots, -1) {}
+  // Windows of the cells `runs` names, q floats each (whole vectors, zero tail).
+  WindowCache(const PaddedLight& planes, const std::vector<CellRun>& runs, int q, int slots)
+      : planes_(planes), p_(0), q_(q), slots_(slots), runs_(runs),
         data_(std::size_t(planes.channels) * slots * q_), anchor_(std::size_t(planes.channels) * slots, -1) {}
 
   // The window of light channel `lc` in slot `index`, whose top-left is (u0, v0) in padded
@@ -36,15 +47,31 @@ class WindowCache {
     const std::size_t slot = std::size_t(lc) * slots_ + index;
     float* w = data_.data() + slot * q_;
     if (anchor_[slot] != anchor) {
-      kernels::gatherWindow(planes_.plane(lc) + std::size_t(v0) * planes_.stride + u0, planes_.stride, p_, q_, w);
+      fill(planes_.plane(lc) + std::size_t(v0) * planes_.stride + u0, w);
       anchor_[slot] = anchor;
     }
     return w;
   }
 
  private:
+  // Out of line: a window is filled once per anchor and slot, read by every row over it.
+  __attribute__((noinline)) void fill(const float* topLeft, float* w) const {
+    if (runs_.empty()) {
+      kernels::gatherWindow(topLeft, planes_.stride, p_, q_, w);
+      return;
+    }
+    int n = 0;
+    for (const CellRun& r : runs_) {
+      const float* src = topLeft + std::size_t(r.row) * planes_.stride + r.column;
+      for (int j = 0; j < r.length; ++j) w[n + j] = src[j];
+      n += r.length;
+    }
+    for (; n < q_; ++n) w[n] = 0.f;
+  }
+
   const PaddedLight& planes_;
   int p_, q_, slots_;
+  std::vector<CellRun> runs_;
   std::vector<float> data_;
   std::vector<std::int64_t> anchor_;
 };
@@ -55,9 +82,9 @@ struct RowScratch {
   std::vector<Anchor> anchors;
 };
 
-std::vector<RowScratch> scratchPerThread(const PaddedLight& planes, int p, int slots, int width, int threads) {
+std::vector<RowScratch> scratchPerThread(const WindowCache& windows, int width, int threads) {
   return std::vector<RowScratch>(std::size_t(resolveThreads(threads)),
-                                 RowScratch{WindowCache(planes, p, slots), std::vector<Anchor>(std::size_t(width))});
+                                 RowScratch{windows, std::vector<Anchor>(std::size_t(width))});
 }
 
 // A p × p block with top-left (u0, v0) (padded coordinates) partly off the plane (windows whose
@@ -78,53 +105,49 @@ float clippedDot(const float* weights, const PaddedLight& planes, int lc, int u0
 int lightChannel(const PaddedLight& planes, int S, int c, int s) { return planes.channels == 1 ? 0 : (S == 1 ? c : s); }
 
 #ifdef VITRAIL_HAVE_F16C
-// One row's Σ_t weight_t (atom_t · window) over its unshifted terms. Atoms come from a copy padded
-// to NV whole vectors (zero tail, 32-byte aligned: no masked or line-splitting loads); the window's
-// first 8 vectors are held in registers for every term, the rest read from L1. Each term's dot runs
-// on four accumulators (chains of NV/4 FMAs: a term costs its loads, not its latency) and
-// consecutive terms overlap in the core; only the weighted sum is carried.
+// One row's Σ_t weight_t (atom_t · window) over its unshifted terms, as (Σ_t weight_t atom_t) ·
+// window: the row is decoded into NV vector accumulators (one FMA a vector a term, NV independent
+// chains), then dotted with its window once: a term costs NV FMAs, where a dot a term adds a sum
+// and a scaling. Atoms come from a copy on their dictionary's support padded to NV whole vectors
+// (zero tail, aligned: no masked or line-splitting loads).
 template <int NV>
 __attribute__((always_inline)) inline float weightedAtomDot(const CodeTerm* e, const CodeTerm* end, const float* window,
                                                             const float* atoms) {
-  constexpr int held = NV < 8 ? NV : 8;
-  __m256 win[held];
+  __m256 d[NV];
 #pragma GCC unroll 16
-  for (int i = 0; i < held; ++i) win[i] = _mm256_loadu_ps(window + 8 * i);
-  const auto windowVector = [&](int i) { return i < held ? win[i] : _mm256_loadu_ps(window + 8 * i); };
-  __m256 lanes = _mm256_setzero_ps();
+  for (int i = 0; i < NV; ++i) d[i] = _mm256_setzero_ps();
   for (; e != end; ++e) {
     const float* a = atoms + std::size_t(e->atom) * (8 * NV);
-    __m256 d[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
+    const __m256 wt = _mm256_set1_ps(e->weight);
 #pragma GCC unroll 16
-    for (int i = 0; i < NV; ++i) d[i % 4] = _mm256_fmadd_ps(_mm256_load_ps(a + 8 * i), windowVector(i), d[i % 4]);
-    lanes = _mm256_fmadd_ps(_mm256_set1_ps(e->weight), _mm256_add_ps(_mm256_add_ps(d[0], d[1]), _mm256_add_ps(d[2], d[3])), lanes);
+    for (int i = 0; i < NV; ++i) d[i] = _mm256_fmadd_ps(_mm256_load_ps(a + 8 * i), wt, d[i]);
   }
-  return kernels::hsum(lanes);
+  __m256 acc[2] = {_mm256_setzero_ps(), _mm256_setzero_ps()};
+#pragma GCC unroll 16
+  for (int i = 0; i < NV; ++i) acc[i % 2] = _mm256_fmadd_ps(d[i], _mm256_loadu_ps(window + 8 * i), acc[i % 2]);
+  return kernels::hsum(_mm256_add_ps(acc[0], acc[1]));
 }
 #endif
 
 #ifdef VITRAIL_HAVE_AVX512_KERNELS
-// weightedAtomDot in 16-float vectors: NZ = 6 for a 9 × 9 atom where AVX2 needs 11 (half the
-// loads and FMAs; ~25 % less time a term measured on a Zen 4 core), the whole window in registers.
+// weightedAtomDot in 16-float vectors: NZ = 3 for a 9 × 9 atom whose dictionary leaves its border
+// (6 for a whole one) where AVX2 needs 6 (11): half the loads and FMAs.
 template <int NZ>
 VITRAIL_AVX512_TARGET __attribute__((always_inline)) inline float weightedAtomDot512(const CodeTerm* e, const CodeTerm* end,
                                                                                     const float* window, const float* atoms) {
-  __m512 win[NZ];
+  __m512 d[NZ];
 #pragma GCC unroll 8
-  for (int i = 0; i < NZ; ++i) win[i] = _mm512_loadu_ps(window + 16 * i);
-  __m512 lanes = _mm512_setzero_ps();
+  for (int i = 0; i < NZ; ++i) d[i] = _mm512_setzero_ps();
   for (; e != end; ++e) {
     const float* a = atoms + std::size_t(e->atom) * (16 * NZ);
-    __m512 d[2] = {_mm512_setzero_ps(), _mm512_setzero_ps()};
+    const __m512 wt = _mm512_set1_ps(e->weight);
 #pragma GCC unroll 8
-    for (int i = 0; i < NZ; ++i) d[i % 2] = _mm512_fmadd_ps(_mm512_load_ps(a + 16 * i), win[i], d[i % 2]);
-    lanes = _mm512_fmadd_ps(_mm512_set1_ps(e->weight), _mm512_add_ps(d[0], d[1]), lanes);
+    for (int i = 0; i < NZ; ++i) d[i] = _mm512_fmadd_ps(_mm512_load_ps(a + 16 * i), wt, d[i]);
   }
-  // The halves through memory, once a row: GCC 12's 512-to-256 extracts and casts (and so
-  // _mm512_reduce_add_ps) trip -Wmaybe-uninitialized on their undefined operand.
-  alignas(64) float half[16];
-  _mm512_store_ps(half, lanes);
-  return kernels::hsum(_mm256_add_ps(_mm256_load_ps(half), _mm256_load_ps(half + 8)));
+  __m512 acc[2] = {_mm512_setzero_ps(), _mm512_setzero_ps()};
+#pragma GCC unroll 8
+  for (int i = 0; i < NZ; ++i) acc[i % 2] = _mm512_fmadd_ps(d[i], _mm512_loadu_ps(window + 16 * i), acc[i % 2]);
+  return kernels::hsum512(_mm512_add_ps(acc[0], acc[1]));
 }
 #endif
 
@@ -155,8 +178,8 @@ void codedPixel(const Ltm& ltm, const PaddedLight& planes, int x, int y, Anchor 
   }
 }
 
-// Camera row y of a coded LTM. NV > 0: unshifted atoms of NV·8 floats at most, the window in
-// registers; NV = 0: any shift.
+// Camera row y of a coded LTM. NV > 0: unshifted atoms whose support fills NV·8 floats at most;
+// NV = 0: any shift.
 template <int NV>
 void codedRow(const Ltm& ltm, const float* padded, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
   const BandGeometry& g = ltm.geometry();
@@ -167,21 +190,24 @@ void codedRow(const Ltm& ltm, const float* padded, const PaddedLight& planes, in
 #ifdef VITRAIL_HAVE_F16C
   if constexpr (NV > 0) {
     const int C = ltm.channels(), S = ltm.slots();
-    for (; x < Wc; ++x) {
+    // The camera row's rows are consecutive (pixel, channel, slot): one running index, each row's
+    // end its successor's start.
+    const CodeTerm* const terms = ltm.terms().data();
+    const std::uint64_t* start = ltm.rowStarts().data() + ltm.rowIndex(0, y, 0, 0);
+    float* dst = out.pixel(y, 0);
+    for (; x < Wc; ++x, dst += C) {
       const Anchor a = scratch.anchors[std::size_t(x)];
       if (!inside(a)) {
-        codedPixel(ltm, planes, x, y, a, scratch.windows, out.pixel(y, x));
+        codedPixel(ltm, planes, x, y, a, scratch.windows, dst);
+        start += C * S;
         continue;
       }
       const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
-      float* dst = out.pixel(y, x);
       for (int c = 0; c < C; ++c) {
         float acc = 0.f;
-        for (int s = 0; s < S; ++s) {
-          const std::size_t r = ltm.rowIndex(x, y, c, s);
-          acc += weightedAtomDot<NV>(ltm.termsBegin(r), ltm.termsEnd(r),
+        for (int s = 0; s < S; ++s, ++start)
+          acc += weightedAtomDot<NV>(terms + start[0], terms + start[1],
                                      scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key), padded);
-        }
         dst[c] = acc;
       }
     }
@@ -201,21 +227,24 @@ VITRAIL_AVX512_TARGET void codedRow512(const Ltm& ltm, const float* padded, cons
   const BandGeometry& g = ltm.geometry();
   const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height, C = ltm.channels(), S = ltm.slots();
   g.anchorRow(y, 0, Wc, scratch.anchors.data());
-  for (int x = 0; x < Wc; ++x) {
+  // The camera row's rows are consecutive (pixel, channel, slot): one running index, each row's
+  // end its successor's start.
+  const CodeTerm* const terms = ltm.terms().data();
+  const std::uint64_t* start = ltm.rowStarts().data() + ltm.rowIndex(0, y, 0, 0);
+  float* dst = out.pixel(y, 0);
+  for (int x = 0; x < Wc; ++x, dst += C) {
     const Anchor a = scratch.anchors[std::size_t(x)];
     if (!(a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl)) {
-      codedPixel(ltm, planes, x, y, a, scratch.windows, out.pixel(y, x));
+      codedPixel(ltm, planes, x, y, a, scratch.windows, dst);
+      start += C * S;
       continue;
     }
     const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
-    float* dst = out.pixel(y, x);
     for (int c = 0; c < C; ++c) {
       float acc = 0.f;
-      for (int s = 0; s < S; ++s) {
-        const std::size_t r = ltm.rowIndex(x, y, c, s);
-        acc += weightedAtomDot512<NZ>(ltm.termsBegin(r), ltm.termsEnd(r),
+      for (int s = 0; s < S; ++s, ++start)
+        acc += weightedAtomDot512<NZ>(terms + start[0], terms + start[1],
                                       scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key), padded);
-      }
       dst[c] = acc;
     }
   }
@@ -224,45 +253,50 @@ VITRAIL_AVX512_TARGET void codedRow512(const Ltm& ltm, const float* padded, cons
 
 using CodedRowFn = void (*)(const Ltm&, const float*, const PaddedLight&, int, RowScratch&, ImageView);
 
-// A coded row kernel and the vector its atoms are padded to (floats).
-struct CodedKernel {
-  CodedRowFn row;
-  int vectorFloats;
-};
-
-// The coded row kernel for this LTM: the window in registers when atoms are unshifted and their
-// window fits 12 AVX2 vectors (w_d ≤ 9) — in AVX-512 vectors where the CPU has them — the
-// general one otherwise.
-CodedKernel codedRowKernel(const Ltm& ltm) {
-#ifdef VITRAIL_HAVE_F16C
-  const int nud = ltm.atoms().window * ltm.atoms().window;
-  if (ltm.atomOffset() == 0) {
+// The vector the register kernels pad atoms to: 16 floats where AVX-512 runs, 8 otherwise.
+int codedVectorFloats() {
 #ifdef VITRAIL_HAVE_AVX512_KERNELS
-    if (kernels::avx512Usable()) {
-      switch ((nud + 15) / 16) {
-#define VITRAIL_CODED_ROW_512(NZ) \
-  case NZ: return {&codedRow512<NZ>, 16};
-        VITRAIL_CODED_ROW_512(1) VITRAIL_CODED_ROW_512(2) VITRAIL_CODED_ROW_512(3) VITRAIL_CODED_ROW_512(4)
-        VITRAIL_CODED_ROW_512(5) VITRAIL_CODED_ROW_512(6)
-#undef VITRAIL_CODED_ROW_512
-        default: break;
-      }
-    }
+  if (kernels::avx512Usable()) return 16;
 #endif
-    switch ((nud + 7) / 8) {
-#define VITRAIL_CODED_ROW(NV) \
-  case NV: return {&codedRow<NV>, 8};
-      VITRAIL_CODED_ROW(1) VITRAIL_CODED_ROW(2) VITRAIL_CODED_ROW(3) VITRAIL_CODED_ROW(4) VITRAIL_CODED_ROW(5)
-      VITRAIL_CODED_ROW(6) VITRAIL_CODED_ROW(7) VITRAIL_CODED_ROW(8) VITRAIL_CODED_ROW(9) VITRAIL_CODED_ROW(10)
-      VITRAIL_CODED_ROW(11) VITRAIL_CODED_ROW(12)
-#undef VITRAIL_CODED_ROW
-      default: break;
+  return 8;
+}
+
+// The row kernel that decodes a row in registers, for unshifted atoms whose support fills
+// `vectors` vectors of `vectorFloats` (at most 6 AVX-512 or 12 AVX2 ones: a 9 × 9 window whole,
+// larger windows when their atoms leave a border); null when none does (the general kernel runs).
+CodedRowFn registerRowKernel(int vectors, int vectorFloats) {
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+  if (vectorFloats == 16) {
+    switch (vectors) {
+#define VITRAIL_CODED_ROW_512(NZ) \
+  case NZ: return &codedRow512<NZ>;
+      VITRAIL_CODED_ROW_512(1) VITRAIL_CODED_ROW_512(2) VITRAIL_CODED_ROW_512(3) VITRAIL_CODED_ROW_512(4)
+      VITRAIL_CODED_ROW_512(5) VITRAIL_CODED_ROW_512(6)
+#undef VITRAIL_CODED_ROW_512
+      default: return nullptr;
     }
   }
 #endif
-  (void)ltm;
-  return {&codedRow<0>, 8};
+#ifdef VITRAIL_HAVE_F16C
+  switch (vectors) {
+#define VITRAIL_CODED_ROW(NV) \
+  case NV: return &codedRow<NV>;
+    VITRAIL_CODED_ROW(1) VITRAIL_CODED_ROW(2) VITRAIL_CODED_ROW(3) VITRAIL_CODED_ROW(4) VITRAIL_CODED_ROW(5)
+    VITRAIL_CODED_ROW(6) VITRAIL_CODED_ROW(7) VITRAIL_CODED_ROW(8) VITRAIL_CODED_ROW(9) VITRAIL_CODED_ROW(10)
+    VITRAIL_CODED_ROW(11) VITRAIL_CODED_ROW(12)
+#undef VITRAIL_CODED_ROW
+    default: return nullptr;
+  }
+#else
+  (void)vectors;
+  (void)vectorFloats;
+  return nullptr;
+#endif
 }
+
+// How far ahead the banded kernels ask for the band's lines (floats): 16 kB, about 50 rows of a
+// 9 × 9 window (4 and 8 kB measured slower on a Zen 4 core, 32 kB no faster).
+constexpr int kPrefetchFloats = 4096;
 
 // Banded rows of camera row y: each row's w² weights against its gathered window.
 void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch, ImageView out) {
@@ -270,46 +304,136 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
   const int w = g.window(), nu = g.nu(), C = ltm.channels(), S = ltm.slots();
   const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
   g.anchorRow(y, 0, Wc, scratch.anchors.data());
-  for (int x = 0; x < Wc; ++x) {
+  // The camera row's rows are consecutive (pixel, channel, slot) in the band.
+  const float* row = ltm.weights(0, y, 0);
+  float* dst = out.pixel(y, 0);
+  for (int x = 0; x < Wc; ++x, dst += C) {
     const Anchor a = scratch.anchors[std::size_t(x)];
     const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
     const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
-    float* dst = out.pixel(y, x);
     for (int c = 0; c < C; ++c) {
-      const float* wts = ltm.weights(x, y, c);
       float acc = 0.f;
-      for (int s = 0; s < S; ++s) {
+      for (int s = 0; s < S; ++s, row += nu) {
         const int lc = lightChannel(planes, S, c, s);
+        for (int i = 0; i < nu; i += 16) __builtin_prefetch(row + kPrefetchFloats + i);  // as bandedRow512
         // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
-        acc += inside ? kernels::dotRow(wts + s * nu, scratch.windows.get(lc, a.x, a.x, a.y, key), nu)
-                      : clippedDot(wts + s * nu, planes, lc, a.x, a.y, w, g);
+        acc += inside ? kernels::dotRow(row, scratch.windows.get(lc, a.x, a.x, a.y, key), nu)
+                      : clippedDot(row, planes, lc, a.x, a.y, w, g);
       }
       dst[c] = acc;
     }
   }
 }
 
-// The atoms copied to whole vectors of `vectorFloats` (8 or 16) each (zero tail), 64-byte aligned:
-// the coded row kernel's loads are aligned and need no mask. K w_d² floats (`paddedAtoms` keeps
-// the copy of the atom sets in use).
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+// bandedRow in 16-float vectors: a row of ν = 16 (NZ − 1) + r weights read as NZ − 1 whole vectors
+// and one masked (nothing past the row touched), against its window's NZ vectors.
+template <int NZ>
+VITRAIL_AVX512_TARGET void bandedRow512(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch,
+                                        ImageView out) {
+  const BandGeometry& g = ltm.geometry();
+  const int w = g.window(), nu = g.nu(), C = ltm.channels(), S = ltm.slots();
+  const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
+  const __mmask16 tail = __mmask16((1u << (nu - 16 * (NZ - 1))) - 1u);
+  g.anchorRow(y, 0, Wc, scratch.anchors.data());
+  // The camera row's rows are consecutive (pixel, channel, slot) in the band.
+  const float* row = ltm.weights(0, y, 0);
+  float* dst = out.pixel(y, 0);
+  for (int x = 0; x < Wc; ++x, dst += C) {
+    const Anchor a = scratch.anchors[std::size_t(x)];
+    const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
+    const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
+    for (int c = 0; c < C; ++c) {
+      float acc = 0.f;
+      for (int s = 0; s < S; ++s, row += nu) {
+        if (!inside) {
+          acc += clippedDot(row, planes, lightChannel(planes, S, c, s), a.x, a.y, w, g);
+          continue;
+        }
+        const float* win = scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key);
+        // The band streams from memory: its lines asked for 16 kB ahead (measured: 512² frames
+        // 1.6× faster than the hardware prefetcher alone on a Zen 4 core).
+#pragma GCC unroll 16
+        for (int i = 0; i < NZ; ++i) _mm_prefetch(reinterpret_cast<const char*>(row + kPrefetchFloats + 16 * i), _MM_HINT_T0);
+        __m512 d[2] = {_mm512_setzero_ps(), _mm512_setzero_ps()};
+#pragma GCC unroll 16
+        for (int i = 0; i + 1 < NZ; ++i)
+          d[i % 2] = _mm512_fmadd_ps(_mm512_loadu_ps(row + 16 * i), _mm512_loadu_ps(win + 16 * i), d[i % 2]);
+        d[(NZ - 1) % 2] = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, row + 16 * (NZ - 1)),
+                                          _mm512_loadu_ps(win + 16 * (NZ - 1)), d[(NZ - 1) % 2]);
+        acc += kernels::hsum512(_mm512_add_ps(d[0], d[1]));
+      }
+      dst[c] = acc;
+    }
+  }
+}
+#endif
+
+using BandedRowFn = void (*)(const Ltm&, const PaddedLight&, int, RowScratch&, ImageView);
+
+// The banded row kernel: AVX-512 where it runs and ν ≤ 256 (w ≤ 15), the AVX2/portable one otherwise.
+BandedRowFn bandedRowKernel(int nu) {
+#ifdef VITRAIL_HAVE_AVX512_KERNELS
+  if (kernels::avx512Usable()) {
+    switch ((nu + 15) / 16) {
+#define VITRAIL_BANDED_ROW_512(NZ) \
+  case NZ: return &bandedRow512<NZ>;
+      VITRAIL_BANDED_ROW_512(1) VITRAIL_BANDED_ROW_512(2) VITRAIL_BANDED_ROW_512(3) VITRAIL_BANDED_ROW_512(4)
+      VITRAIL_BANDED_ROW_512(5) VITRAIL_BANDED_ROW_512(6) VITRAIL_BANDED_ROW_512(7) VITRAIL_BANDED_ROW_512(8)
+      VITRAIL_BANDED_ROW_512(9) VITRAIL_BANDED_ROW_512(10) VITRAIL_BANDED_ROW_512(11) VITRAIL_BANDED_ROW_512(12)
+      VITRAIL_BANDED_ROW_512(13) VITRAIL_BANDED_ROW_512(14) VITRAIL_BANDED_ROW_512(15) VITRAIL_BANDED_ROW_512(16)
+#undef VITRAIL_BANDED_ROW_512
+      default: break;
+    }
+  }
+#endif
+  (void)nu;
+  return &bandedRow;
+}
+
+// The atoms on their dictionary's support (the window cells some atom weighs, in row-major order:
+// learnt atoms often leave a border no atom uses), copied to whole vectors of `vectorFloats`
+// (8 or 16) each (zero tail), 64-byte aligned: the coded row kernel's loads are aligned, need no
+// mask, and skip the cells every atom leaves at zero; its windows gather the same cells (`runs`).
+// Exact: the cells dropped weigh zero in every term. (`paddedAtoms` keeps the copy of the atom
+// sets in use.)
 class PaddedAtoms {
  public:
-  PaddedAtoms(const AtomSet& atoms, int vectorFloats)
-      : stride_((atoms.window * atoms.window + vectorFloats - 1) / vectorFloats * vectorFloats),
-        data_(std::size_t(atoms.count) * stride_ + 16, 0.f) {
-    const int nud = atoms.window * atoms.window;
+  PaddedAtoms(const AtomSet& atoms, int vectorFloats) {
+    const int wd = atoms.window, nud = wd * wd;
+    std::vector<int> cells;
+    for (int i = 0; i < nud; ++i)
+      for (int k = 0; k < atoms.count; ++k)
+        if (atoms.atom(k)[i] != 0.f) {
+          cells.push_back(i);
+          break;
+        }
+    if (cells.empty()) cells.push_back(0);  // an all-zero dictionary: one cell, weighed zero
+    for (std::size_t e = 0; e < cells.size(); ++e) {
+      const int row = cells[e] / wd, column = cells[e] % wd;
+      if (!runs_.empty() && runs_.back().row == row && runs_.back().column + runs_.back().length == column)
+        ++runs_.back().length;
+      else
+        runs_.push_back({row, column, 1});
+    }
+    stride_ = (int(cells.size()) + vectorFloats - 1) / vectorFloats * vectorFloats;
+    data_.assign(std::size_t(atoms.count) * stride_ + 16, 0.f);
     float* base = data();
-    for (int k = 0; k < atoms.count; ++k) std::copy_n(atoms.atom(k), nud, base + std::size_t(k) * stride_);
+    for (int k = 0; k < atoms.count; ++k)
+      for (std::size_t e = 0; e < cells.size(); ++e) base[std::size_t(k) * stride_ + e] = atoms.atom(k)[cells[e]];
   }
   const float* data() const { return alignedStart(data_.data()); }
   float* data() { return alignedStart(data_.data()); }
+  int stride() const { return stride_; }                         // floats an atom (whole vectors)
+  const std::vector<CellRun>& runs() const { return runs_; }     // the support, as window-row runs
 
  private:
   template <class T>
   static T* alignedStart(T* p) {
     return reinterpret_cast<T*>((reinterpret_cast<std::uintptr_t>(p) + 63) & ~std::uintptr_t(63));
   }
-  int stride_;
+  int stride_ = 0;
+  std::vector<CellRun> runs_;
   std::vector<float> data_;
 };
 
@@ -372,15 +496,25 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
     const int o = ltm.atomOffset();
     // Window slots: light columns for unshifted atoms, the shifts of the current anchor otherwise.
     const int slots = o > 0 ? (2 * o + 1) * (2 * o + 1) : g.light().width;
-    std::vector<RowScratch> scratch = scratchPerThread(planes, ltm.atoms().window, slots, Wc, threads);
-    const CodedKernel kernel = codedRowKernel(ltm);
-    const std::shared_ptr<const PaddedAtoms> padded = paddedAtoms(ltm.atomSet(), kernel.vectorFloats);
-    const float* atoms = padded->data();
-    forRowBlocks(g, threads, [&](int y, int tid) { kernel.row(ltm, atoms, planes, y, scratch[std::size_t(tid)], out); });
+    if (o == 0) {
+      const int vectorFloats = codedVectorFloats();
+      const std::shared_ptr<const PaddedAtoms> padded = paddedAtoms(ltm.atomSet(), vectorFloats);
+      if (const CodedRowFn row = registerRowKernel(padded->stride() / vectorFloats, vectorFloats)) {
+        std::vector<RowScratch> scratch =
+            scratchPerThread(WindowCache(planes, padded->runs(), padded->stride(), slots), Wc, threads);
+        const float* atoms = padded->data();
+        forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, atoms, planes, y, scratch[std::size_t(tid)], out); });
+        return;
+      }
+    }
+    std::vector<RowScratch> scratch = scratchPerThread(WindowCache(planes, ltm.atoms().window, slots), Wc, threads);
+    forRowBlocks(g, threads,
+                 [&](int y, int tid) { codedRow<0>(ltm, nullptr, planes, y, scratch[std::size_t(tid)], out); });
     return;
   }
-  std::vector<RowScratch> scratch = scratchPerThread(planes, g.window(), g.light().width, Wc, threads);
-  forRowBlocks(g, threads, [&](int y, int tid) { bandedRow(ltm, planes, y, scratch[std::size_t(tid)], out); });
+  std::vector<RowScratch> scratch = scratchPerThread(WindowCache(planes, g.window(), g.light().width), Wc, threads);
+  const BandedRowFn row = bandedRowKernel(g.nu());
+  forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, planes, y, scratch[std::size_t(tid)], out); });
 }
 
 Image relight(const Ltm& ltm, ConstImageView light, int threads) {
