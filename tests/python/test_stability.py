@@ -316,7 +316,8 @@ def test_non_finite_illumination_is_refused(world, method, value):
 @pytest.mark.parametrize("method", METHODS)
 def test_black_frames(world, method):
     """Night frames (light and observation black) carry no information: the result equals the
-    one without them. A lens-cap acquisition — every light frame black — is refused."""
+    one without them where it is unique (eq. 7 and the baselines' weights) and is as good where
+    it is not (codes). A lens-cap acquisition — every light frame black — is refused."""
     g, truth, D = world
     L = gaussian(g, 40, seed=16)
     Y = sim.observe(truth, L, noise=0.01, seed=17)
@@ -328,9 +329,23 @@ def test_black_frames(world, method):
     assert_graceful(method, with_black, msgs)
     without, _ = run(method, np.ascontiguousarray(Y[keep]), np.ascontiguousarray(L[keep]), g, D)
     if method in DICTIONARY_METHODS:
-        # White light leaves the coupled slots interchangeable, and the codes' pruning counts
-        # frames (measured: +0.1 dB with the black frames): black frames must not cost quality.
-        assert relit_snr(truth, with_black) > relit_snr(truth, without) - 0.1
+        # The codes are not unique (white light leaves the coupled slots interchangeable; the
+        # codes' pruning counts frames), so the black frames move the result a little either way:
+        # measured over 8 draws of patterns and noise, -0.07…+0.22 dB (eq. 10) and -0.53…+0.59 dB
+        # (coupled), whose sign a rounding change in the simulated observations flips. Black
+        # frames must not cost quality on average, nor much on any draw.
+        gains = [relit_snr(truth, with_black) - relit_snr(truth, without)]
+        for seed in range(1, 6):
+            L2 = gaussian(g, 40, seed=16 + 7 * seed)
+            Y2 = sim.observe(truth, L2, noise=0.01, seed=17 + 7 * seed)
+            Lb2, Yb2 = L2.copy(), Y2.copy()
+            Lb2[[3, 11, 25]] = 0
+            Yb2[[3, 11, 25]] = 0
+            gains.append(relit_snr(truth, run(method, Yb2, Lb2, g, D)[0]) -
+                         relit_snr(truth, run(method, np.ascontiguousarray(Y2[keep]), np.ascontiguousarray(L2[keep]),
+                                              g, D)[0]))
+        assert np.mean(gains) > -0.1, gains
+        assert min(gains) > -1.0, gains
     else:
         a, b = weights_of(with_black), weights_of(without)
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4 * b.max())
