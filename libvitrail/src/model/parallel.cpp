@@ -130,6 +130,10 @@ void parallelFor(std::int64_t begin, std::int64_t end, int threads,
                  const std::function<void(std::int64_t, int)>& body) {
   if (end <= begin) return;
   const int nt = int(std::min<std::int64_t>(resolveThreads(threads), end - begin));
+  if (nt == 1) {  // no team to start or join: a small job (a 32² relight, ~15 µs) is all body
+    for (std::int64_t i = begin; i < end; ++i) body(i, 0);
+    return;
+  }
   std::exception_ptr failure;
   std::atomic<bool> failed{false};
 #ifdef _OPENMP
@@ -160,9 +164,7 @@ void parallelFor(std::int64_t begin, std::int64_t end, int threads,
     }
   };
   const std::function<void(int)> job = worker;
-  if (nt == 1) {
-    worker(0);
-  } else if (!WorkerPool::instance().run(nt, job)) {
+  if (!WorkerPool::instance().run(nt, job)) {
     for (int t = 1; t < nt; ++t) pool.emplace_back(worker, t);
     worker(0);
     for (auto& th : pool) th.join();
