@@ -52,9 +52,10 @@ def test_coded_relight_equals_decoded_relight(camera, light, coupled):
 @pytest.mark.parametrize("light_channels", [3, 1])
 def test_every_codes_kernel_equals_the_decoded_band(window, wd, affine, light_channels):
     rng = np.random.default_rng(window * 31 + wd)
-    # Large enough that relight uses a second thread even for 3 x 3 atoms (it keeps one for
-    # frames under 2 x 2.5e5 multiply-adds; 61 x 45 x 3 rows x 7 terms x 9 = 5.2e5).
-    camera, light = (61, 45), (29, 21)
+    # Large enough that relight uses a second thread even for 3 x 3 atoms (it keeps one for frames
+    # under 2 x 2.5e5 streamed multiply-adds, a register kernel's counted a quarter each:
+    # 127 x 97 x 3 rows x 3.5 terms x 16 floats / 4 = 5.2e5 for 3 x 3 atoms in AVX-512 vectors).
+    camera, light = (127, 97), (61, 45)
     g, ltm, _ = random_coded(rng, camera, light, window=window, wd=wd, K=40, channels=3, terms_per_row=7, affine=affine)
     light_img = rng.random((light[1], light[0], light_channels)).astype(np.float32)
     a = ltm.relight(light_img, threads=1)

@@ -488,10 +488,6 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   PaddedLight planes;
   detail::padLight(light, g.halfWindow(), planes);
   const int Wc = g.camera().width;
-  threads = detail::frameThreads(ltm.kind() == LtmKind::Coded
-                                     ? double(ltm.terms().size()) * ltm.atoms().window * ltm.atoms().window
-                                     : double(g.cameraPixels()) * ltm.channels() * g.nu(),
-                                 threads);
   if (ltm.kind() == LtmKind::Coded) {
     const int o = ltm.atomOffset();
     // Window slots: light columns for unshifted atoms, the shifts of the current anchor otherwise.
@@ -500,6 +496,11 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
       const int vectorFloats = codedVectorFloats();
       const std::shared_ptr<const PaddedAtoms> padded = paddedAtoms(ltm.atomSet(), vectorFloats);
       if (const CodedRowFn row = registerRowKernel(padded->stride() / vectorFloats, vectorFloats)) {
+        // Threads by the work in streamed-band multiply-adds (what frameThreads' floor is in): a
+        // register kernel's runs about 4× faster (measured on a Zen 4 core: 12 ns a row of 6 terms
+        // of 48 floats, 13 ns a banded row of 81), and a second thread's wake-up costs more than
+        // it saves below ~100 µs of work (a 64² frame: 0.05 ms on one thread, 0.08 median on two).
+        threads = detail::frameThreads(double(ltm.terms().size()) * padded->stride() / 4, threads);
         std::vector<RowScratch> scratch =
             scratchPerThread(WindowCache(planes, padded->runs(), padded->stride(), slots), Wc, threads);
         const float* atoms = padded->data();
@@ -507,11 +508,13 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
         return;
       }
     }
+    threads = detail::frameThreads(double(ltm.terms().size()) * ltm.atoms().window * ltm.atoms().window, threads);
     std::vector<RowScratch> scratch = scratchPerThread(WindowCache(planes, ltm.atoms().window, slots), Wc, threads);
     forRowBlocks(g, threads,
                  [&](int y, int tid) { codedRow<0>(ltm, nullptr, planes, y, scratch[std::size_t(tid)], out); });
     return;
   }
+  threads = detail::frameThreads(double(g.cameraPixels()) * ltm.channels() * g.nu(), threads);
   std::vector<RowScratch> scratch = scratchPerThread(WindowCache(planes, g.window(), g.light().width), Wc, threads);
   const BandedRowFn row = bandedRowKernel(g.nu());
   forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, planes, y, scratch[std::size_t(tid)], out); });
