@@ -56,9 +56,11 @@ inline void choleskyRemove(double* L, int k, int lda, int p) {
     double* ci = L + std::size_t(i) * lda;
     double* cn = L + std::size_t(i + 1) * lda;
     const double a = ci[i], b = cn[i];
-    const double r = std::hypot(a, b);
+    // Not std::hypot (glibc's guards against overflow cost ~3 % of a natural-light eq. (10) run):
+    // a factor's entries are square roots of Gram entries, far from double's range limits.
+    const double r = std::sqrt(a * a + b * b);
     if (r == 0.0) continue;
-    const double cs = a / r, sn = b / r;
+    const double inv = 1.0 / r, cs = a * inv, sn = b * inv;
     ci[i] = r;
     cn[i] = 0.0;
     for (int t = i + 1; t < k - 1; ++t) {
