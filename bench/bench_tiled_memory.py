@@ -13,7 +13,8 @@ touched pages would count as resident): only the tiled run never holds a whole s
 
 The bound (recovery/tiled.h), for a tile of A = tile² camera pixels, a light crop of A_l light
 pixels, P frames, C channels (C_l light channels), window ν and a file strip of R camera rows:
-    4 P (A C + 2 A_l C_l)          the tile's stacks, the light again as per-pixel series
+    4 P (2 A C + 3 A_l C_l)        the tile's stacks, the next tile's (read ahead), the light
+                                   again as per-pixel series
   + 2 · 4 A C ν                    one tile of output (and its copy into the scratch file)
   + 3 · 4 W_c R C ν                the strip being written (tile rows read, strip LTM, mosaic)
 """
@@ -153,7 +154,7 @@ def main():
     A = args.tile * args.tile
     crop = (args.tile // 2 + w - 1 + 2) ** 2  # light crop of a tile (s = 1/2), anchors rounded
     strip_rows = -(-64 // w) * w // w  # band mosaic tile height / w
-    bound = 4 * P * (A * C + 2 * crop * 1) + 2 * 4 * A * C * nu + 3 * 4 * W * strip_rows * C * nu
+    bound = 4 * P * (2 * A * C + 3 * crop * 1) + 2 * 4 * A * C * nu + 3 * 4 * W * strip_rows * C * nu
     mib = 1 << 20
     print(f"camera {W}x{H}, light {W // 2}x{H // 2}, window {w}, P = {P}, C = {C}, tile {args.tile}")
     print(f"observations on disk: {ybytes / mib:.1f} MiB; illuminations {lbytes / mib:.1f} MiB; "

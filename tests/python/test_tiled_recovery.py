@@ -175,6 +175,50 @@ def test_stack_sources_python_objects_and_bound_sources(tmp_path):
         vitrail.recover_tiled(Y, L[:-1], g, tmp_path / "d.exr")
 
 
+def test_the_next_tile_is_read_while_one_solves_and_its_errors_still_raise(tmp_path):
+    """The local scheduler reads tile t + 1 in the background once tile t's regions are read:
+    each region still read once, never two reads at a time, the same file; a read that fails in
+    the background fails the job, with the source's own error, when that tile comes."""
+    import threading
+
+    g, Y, L = banded_problem(camera=(32, 24), light=(16, 12), window=3, P=15, channels=1)
+
+    class Logged:  # duck-typed source: which thread asked for which region, and any overlap
+        def __init__(self, stack, fail_at=None):
+            self.stack, self.frames, self.channels = stack, stack.shape[0], stack.shape[3]
+            self.size = (stack.shape[2], stack.shape[1])
+            self.fail_at, self.log, self.busy, self.overlaps = fail_at, [], 0, 0
+            self.lock = threading.Lock()
+
+        def read(self, frame, x, y, width, height):
+            with self.lock:
+                self.busy += 1
+                self.overlaps += self.busy > 1
+            try:
+                if self.fail_at == (x, y) and frame == 3:
+                    raise OSError(f"frame {frame} unreadable")
+                self.log.append(((x, y, width, height), threading.get_ident()))
+                return np.ascontiguousarray(self.stack[frame, y:y + height, x:x + width])
+            finally:
+                with self.lock:
+                    self.busy -= 1
+
+    src = Logged(Y)
+    vitrail.recover_tiled(src, L, g, tmp_path / "a.exr", tile=8, threads=1)
+    vitrail.recover_tiled(Y, L, g, tmp_path / "b.exr", tile=8)
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+    tiles = [(r, t) for r, t in src.log if r[2:] == (8, 8) and r[0] % 8 == 0 and r[1] % 8 == 0]  # not the job's probe
+    regions = [r for r, _ in tiles]
+    assert len(regions) == 12 * 15 and len(set(regions)) == 12, "every tile's region read once a frame"
+    assert src.overlaps == 0, "reads never overlap each other"
+    main = threading.get_ident()
+    assert sum(t != main for _, t in tiles) == 11 * 15, "tiles 1 … 11 read ahead, off the caller's thread"
+
+    with pytest.raises(OSError, match=r"frame 3 unreadable"):
+        vitrail.recover_tiled(Logged(Y, fail_at=(8, 0)), L, g, tmp_path / "c.exr", tile=8, threads=1)
+    assert not (tmp_path / "c.exr").exists()
+
+
 def test_bad_method_options_are_refused_before_anything_is_written(tmp_path):
     g, Y, L, D = sparse_problem()
     Y3 = np.repeat(Y[..., :1], 3, axis=3)

@@ -12,6 +12,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <future>
 #include <limits>
 #include <sstream>
 #include <vector>
@@ -206,8 +207,39 @@ struct TiledJob::Impl {
   Image cropMu(const Region& r) const;
   TileData toTileData(const Ltm& ltm, const Region& r) const;
   void pruneNegligible(TileData& d) const;
-  void computeFirst(int t, const Progress& progress);
+  void computeFirst(int t, const Progress& progress, int readAhead);
   void computeCapped(int t, const Progress& progress);
+
+  // A tile's inputs, and the next tile's read while this one solves (the local scheduler's
+  // read-ahead: reads of files or a renderer overlap the solves instead of idling the cores
+  // between them). One read at a time, as without read-ahead: the next starts only once this
+  // tile's inputs are in hand.
+  struct TileInputs {
+    ImageStack Y, L;
+  };
+  TileInputs readInputs(int t) const {
+    const Region r = grid.region(t);
+    const TileGeometry tg = tileGeometry(g, r, margin);
+    TileInputs in;
+    in.Y = readRegion(obs, r, threads);
+    in.L = readRegion(light, tg.light, threads);
+    return in;
+  }
+  TileInputs takeInputs(int t) {
+    if (ahead.valid()) {
+      const bool mine = aheadTile == t;
+      aheadTile = -1;
+      TileInputs in = ahead.get();  // rethrows the read's error, which names file and tile
+      if (mine) return in;
+    }
+    return readInputs(t);
+  }
+  void startReadAhead(int t) {
+    aheadTile = t;
+    ahead = std::async(std::launch::async, [this, t] { return readInputs(t); });
+  }
+  std::future<TileInputs> ahead;  // declared last: destroyed (joined) before what it reads
+  int aheadTile = -1;
 };
 
 void TiledJob::Impl::checkArguments() {
@@ -377,11 +409,13 @@ void TiledJob::Impl::pruneNegligible(TileData& d) const {
 }
 
 // The only pass unless mu is 'auto'; for 'auto' the uncapped fit and its row masses.
-void TiledJob::Impl::computeFirst(int t, const Progress& progress) {
+void TiledJob::Impl::computeFirst(int t, const Progress& progress, int readAhead) {
   const Region r = grid.region(t);
   const TileGeometry tg = tileGeometry(g, r, margin);
-  const ImageStack Y = readRegion(obs, r, threads);
-  const ImageStack L = readRegion(light, tg.light, threads);
+  const TileInputs in = takeInputs(t);
+  if (readAhead >= 0) startReadAhead(readAhead);
+  const ImageStack& Y = in.Y;
+  const ImageStack& L = in.L;
   Image mu;
   if (sparse && o.sparse.muRule == MuRule::PerPixel) mu = cropMu(r);
   // Auto's first pass: the uncapped solves, pruned as they are solved (recoverSparse prunes in
@@ -532,16 +566,17 @@ bool TiledJob::isFinished(Pass pass, int t) {
   return j.finished("tile", t, kind, j.nuOut);
 }
 
-void TiledJob::computeTile(Pass pass, int t, const Progress& progress) {
+void TiledJob::computeTile(Pass pass, int t, const Progress& progress, int readAhead) {
   (void)tileRegion(t);
+  if (readAhead >= 0) (void)tileRegion(readAhead);
   Impl& j = *impl_;
   if (pass == Pass::First) {
     require(j.autoMu, kWho, ": only mu='auto' has a first pass");
-    j.computeFirst(t, progress);
+    j.computeFirst(t, progress, readAhead);
   } else if (j.autoMu) {
-    j.computeCapped(t, progress);
+    j.computeCapped(t, progress);  // reads only for tiles with outlier rows: no read-ahead
   } else {
-    j.computeFirst(t, progress);
+    j.computeFirst(t, progress, readAhead);
   }
 }
 
@@ -722,12 +757,21 @@ TiledRecoveryResult recoverTiled(const StackSource& obs, const StackSource& ligh
   for (const TiledJob::Pass pass : passes) {
     const bool first = pass == TiledJob::Pass::First;
     if (!first && passes.size() > 1) (void)job.muBounds();
+    // Passes that read every tile they compute read the next unfinished one while this one solves.
+    const bool readsEvery = first || passes.size() == 1;
+    const auto nextToCompute = [&](int after) {
+      for (int n = after + 1; n < T; ++n)
+        if (!job.isFinished(pass, n)) return n;
+      return -1;
+    };
+    int next = readsEvery ? nextToCompute(-1) : -1;
     for (int t = 0; t < T; ++t) {
       checkpoint();
-      if (job.isFinished(pass, t)) {
+      if (readsEvery ? t != next : job.isFinished(pass, t)) {
         ++(first ? firstReused : reused);
       } else {
-        job.computeTile(pass, t, span(done));
+        if (readsEvery) next = nextToCompute(t);
+        job.computeTile(pass, t, span(done), readsEvery ? next : -1);
         ++(first ? firstComputed : computed);
       }
       done += 1;

@@ -46,8 +46,9 @@
 ///
 /// **Peak memory**, for a tile of A = tile² camera pixels, P frames, C channels (C_l light
 /// channels), light crop A_l ≈ (tile · s + w − 1 + 2δ)² (s = light pixels per camera pixel):
-/// the tile's stacks 4 P (A C + A_l C_l) bytes, the light again as per-pixel series inside the
-/// solver, 4 P A_l C_l, plus one tile of output (banded: 4 A C S ν bytes; coded: ~8 terms per
+/// the tile's stacks 4 P (A C + A_l C_l) bytes, and the next tile's as many while `recoverTiled`
+/// reads it ahead, the light again as per-pixel series inside the solver, 4 P A_l C_l, plus one
+/// tile of output (banded: 4 A C S ν bytes; coded: ~8 terms per
 /// row) and the solvers' per-thread state (ν² doubles a Gram, K columns cached for eq. 10) —
 /// independent of the camera size. Writing the file holds one strip of file tiles: W_c × (file
 /// tile height) camera pixels of output. `bench/bench_tiled_memory.py` measures peak RSS against
@@ -159,8 +160,10 @@ class TiledJob {
   /// `corruptTiles`) so that it is computed again.
   bool isFinished(Pass pass, int tile);
   /// Reads the tile's regions, solves them and writes the tile's file of `pass`. `progress`
-  /// covers this tile; false cancels (\throw Cancelled).
-  void computeTile(Pass pass, int tile, const Progress& progress = {});
+  /// covers this tile; false cancels (\throw Cancelled). `readAhead` ≥ 0: once this tile's
+  /// regions are read, that tile's are read in the background (for its own computeTile next;
+  /// an error there is raised then) — the local scheduler's overlap of reads and solves.
+  void computeTile(Pass pass, int tile, const Progress& progress = {}, int readAhead = -1);
   /// `MuRule::Auto`: the cap of each channel (and light slot), `muScale` × the exact 99th
   /// percentile of the first pass's row masses over the whole camera. Every first-pass tile
   /// must be finished. Computed once, then remembered.
