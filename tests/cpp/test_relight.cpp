@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <memory>
 #include <random>
 #include <vector>
 
@@ -191,6 +192,45 @@ TEST(Relight, WritesIntoOutAndStackEqualsFrames) {
       ASSERT_EQ(out.data()[p * out.view().frameStride() + k], frame.pixels()[k]) << "frame " << p;
   }
   EXPECT_EQ(relightStack(t, ConstStackView(nullptr, 0, 11, 3, 3)).count(), 0);
+}
+
+// Coded rows whose dictionary leaves cells to no atom (a border ring, a hole mid-row, a lone far
+// cell of one atom): the register kernels read atoms and windows on the support only, and must
+// equal the naive sum over the decoded band, on one thread and several, per-channel and coupled.
+TEST(Relight, CodedRowsOnADictionarysSupportMatchNaiveSum) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(0.f, 1.f);
+  for (const Coupling cp : {Coupling::PerChannel, Coupling::Coupled}) {
+    const int wd = 9, K = 12, C = 3;
+    const BandGeometry g({41, 29}, {13, 10}, wd);
+    auto atoms = std::make_shared<AtomSet>();
+    atoms->count = K;
+    atoms->window = wd;
+    atoms->atoms.assign(std::size_t(K) * wd * wd, 0.f);
+    for (int k = 0; k < K; ++k)
+      for (int i = 1; i < wd - 1; ++i)
+        for (int j = 1; j < wd - 1; ++j)
+          if (!(i == 4 && j == 3)) atoms->atoms[(std::size_t(k) * wd + i) * wd + j] = u(rng);
+    atoms->atoms[(std::size_t(5) * wd + 0) * wd + wd - 1] = 0.5f;  // one atom reaches a corner
+    const int S = cp == Coupling::Coupled ? C : 1;
+    const std::size_t rows = std::size_t(g.cameraPixels()) * C * S;
+    std::vector<std::uint64_t> rowStart{0};
+    std::vector<CodeTerm> terms;
+    for (std::size_t r = 0; r < rows; ++r) {
+      for (int e = 0, n = int(rng() % 7); e < n; ++e) {
+        CodeTerm t;
+        t.atom = std::uint16_t(rng() % K);
+        t.weight = u(rng);
+        terms.push_back(t);
+      }
+      rowStart.push_back(terms.size());
+    }
+    const Ltm coded = Ltm::fromCodes(g, C, atoms, rowStart, terms, cp);
+    const Image l = randomLight(g, C, rng);
+    const Image out = relight(coded, l.view(), 1);
+    expectMatchesNaive(coded.decode(), l, out, cp == Coupling::Coupled ? "coupled" : "per channel");
+    EXPECT_EQ(relight(coded, l.view(), 0).pixels(), out.pixels());
+  }
 }
 
 TEST(Relight, RejectsMismatchedShapes) {
