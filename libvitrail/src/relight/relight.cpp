@@ -315,7 +315,10 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
       float acc = 0.f;
       for (int s = 0; s < S; ++s, row += nu) {
         const int lc = lightChannel(planes, S, c, s);
-        for (int i = 0; i < nu; i += 16) __builtin_prefetch(row + kPrefetchFloats + i);  // as bandedRow512
+        // The band streams from memory: its lines asked for ahead (512² frames 1.6× faster than
+        // the hardware prefetcher alone on a Zen 4 core; an AVX-512 twin of this loop gained
+        // nothing over it).
+        for (int i = 0; i < nu; i += 16) __builtin_prefetch(row + kPrefetchFloats + i);
         // Window top-left in padded coordinates: (a.x - h + h, a.y - h + h).
         acc += inside ? kernels::dotRow(row, scratch.windows.get(lc, a.x, a.x, a.y, key), nu)
                       : clippedDot(row, planes, lc, a.x, a.y, w, g);
@@ -323,72 +326,6 @@ void bandedRow(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scr
       dst[c] = acc;
     }
   }
-}
-
-#ifdef VITRAIL_HAVE_AVX512_KERNELS
-// bandedRow in 16-float vectors: a row of ν = 16 (NZ − 1) + r weights read as NZ − 1 whole vectors
-// and one masked (nothing past the row touched), against its window's NZ vectors.
-template <int NZ>
-VITRAIL_AVX512_TARGET void bandedRow512(const Ltm& ltm, const PaddedLight& planes, int y, RowScratch& scratch,
-                                        ImageView out) {
-  const BandGeometry& g = ltm.geometry();
-  const int w = g.window(), nu = g.nu(), C = ltm.channels(), S = ltm.slots();
-  const int Wc = g.camera().width, Wl = g.light().width, Hl = g.light().height;
-  const __mmask16 tail = __mmask16((1u << (nu - 16 * (NZ - 1))) - 1u);
-  g.anchorRow(y, 0, Wc, scratch.anchors.data());
-  // The camera row's rows are consecutive (pixel, channel, slot) in the band.
-  const float* row = ltm.weights(0, y, 0);
-  float* dst = out.pixel(y, 0);
-  for (int x = 0; x < Wc; ++x, dst += C) {
-    const Anchor a = scratch.anchors[std::size_t(x)];
-    const bool inside = a.x >= 0 && a.y >= 0 && a.x < Wl && a.y < Hl;
-    const std::int64_t key = std::int64_t(a.y) * Wl + a.x;
-    for (int c = 0; c < C; ++c) {
-      float acc = 0.f;
-      for (int s = 0; s < S; ++s, row += nu) {
-        if (!inside) {
-          acc += clippedDot(row, planes, lightChannel(planes, S, c, s), a.x, a.y, w, g);
-          continue;
-        }
-        const float* win = scratch.windows.get(lightChannel(planes, S, c, s), a.x, a.x, a.y, key);
-        // The band streams from memory: its lines asked for 16 kB ahead (measured: 512² frames
-        // 1.6× faster than the hardware prefetcher alone on a Zen 4 core).
-#pragma GCC unroll 16
-        for (int i = 0; i < NZ; ++i) _mm_prefetch(reinterpret_cast<const char*>(row + kPrefetchFloats + 16 * i), _MM_HINT_T0);
-        __m512 d[2] = {_mm512_setzero_ps(), _mm512_setzero_ps()};
-#pragma GCC unroll 16
-        for (int i = 0; i + 1 < NZ; ++i)
-          d[i % 2] = _mm512_fmadd_ps(_mm512_loadu_ps(row + 16 * i), _mm512_loadu_ps(win + 16 * i), d[i % 2]);
-        d[(NZ - 1) % 2] = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(tail, row + 16 * (NZ - 1)),
-                                          _mm512_loadu_ps(win + 16 * (NZ - 1)), d[(NZ - 1) % 2]);
-        acc += kernels::hsum512(_mm512_add_ps(d[0], d[1]));
-      }
-      dst[c] = acc;
-    }
-  }
-}
-#endif
-
-using BandedRowFn = void (*)(const Ltm&, const PaddedLight&, int, RowScratch&, ImageView);
-
-// The banded row kernel: AVX-512 where it runs and ν ≤ 256 (w ≤ 15), the AVX2/portable one otherwise.
-BandedRowFn bandedRowKernel(int nu) {
-#ifdef VITRAIL_HAVE_AVX512_KERNELS
-  if (kernels::avx512Usable()) {
-    switch ((nu + 15) / 16) {
-#define VITRAIL_BANDED_ROW_512(NZ) \
-  case NZ: return &bandedRow512<NZ>;
-      VITRAIL_BANDED_ROW_512(1) VITRAIL_BANDED_ROW_512(2) VITRAIL_BANDED_ROW_512(3) VITRAIL_BANDED_ROW_512(4)
-      VITRAIL_BANDED_ROW_512(5) VITRAIL_BANDED_ROW_512(6) VITRAIL_BANDED_ROW_512(7) VITRAIL_BANDED_ROW_512(8)
-      VITRAIL_BANDED_ROW_512(9) VITRAIL_BANDED_ROW_512(10) VITRAIL_BANDED_ROW_512(11) VITRAIL_BANDED_ROW_512(12)
-      VITRAIL_BANDED_ROW_512(13) VITRAIL_BANDED_ROW_512(14) VITRAIL_BANDED_ROW_512(15) VITRAIL_BANDED_ROW_512(16)
-#undef VITRAIL_BANDED_ROW_512
-      default: break;
-    }
-  }
-#endif
-  (void)nu;
-  return &bandedRow;
 }
 
 // The atoms on their dictionary's support (the window cells some atom weighs, in row-major order:
@@ -516,8 +453,7 @@ void relight(const Ltm& ltm, ConstImageView light, ImageView out, int threads) {
   }
   threads = detail::frameThreads(double(g.cameraPixels()) * ltm.channels() * g.nu(), threads);
   std::vector<RowScratch> scratch = scratchPerThread(WindowCache(planes, g.window(), g.light().width), Wc, threads);
-  const BandedRowFn row = bandedRowKernel(g.nu());
-  forRowBlocks(g, threads, [&](int y, int tid) { row(ltm, planes, y, scratch[std::size_t(tid)], out); });
+  forRowBlocks(g, threads, [&](int y, int tid) { bandedRow(ltm, planes, y, scratch[std::size_t(tid)], out); });
 }
 
 Image relight(const Ltm& ltm, ConstImageView light, int threads) {
